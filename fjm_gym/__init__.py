@@ -1,0 +1,20 @@
+"""fjm-gym: the flexible-joint manipulator of Pan et al. (2022) as Gymnasium environments."""
+
+from gymnasium.envs.registration import register, registry
+
+from fjm_gym.params import PAPER_PARAMS, FJMParams
+from fjm_gym.scenarios import SCENARIOS, FJMConfig, make_config
+
+__all__ = ["FJMParams", "PAPER_PARAMS", "FJMConfig", "SCENARIOS", "make_config"]
+__version__ = "0.1.0"
+
+#: 10 s at the default 10 kHz control rate.
+EPISODE_STEPS = 100_000
+
+if "FJM-v0" not in registry:
+    register(
+        id="FJM-v0",
+        entry_point="fjm_gym.env:FJMEnv",
+        max_episode_steps=EPISODE_STEPS,
+        vector_entry_point="fjm_gym.vector_env:FJMVectorEnv",
+    )

@@ -1,0 +1,291 @@
+"""FJM-v0: the disturbed single-link flexible-joint manipulator as a Gymnasium environment."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from fjm_gym.disturbances import compile_disturbance, draw_random_disturbance, is_random_disturbance
+from fjm_gym.dynamics import w2_inertia
+from fjm_gym.params import FJMParams
+from fjm_gym.references import compile_reference, draw_random_reference, is_random_reference, reference_bound
+from fjm_gym.scenarios import FJMConfig, make_config
+from fjm_gym.step_kernel import OUT_D1, OUT_D2, OUT_REWARD, OUT_SIZE, env_step, observe
+
+__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float"]
+
+#: Observation bounds of ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾``; a reference exceeding them is refused.
+REFERENCE_BOUND = np.array([1e2, 1e3, 1e4, 1e5, 1e6])
+_NOISE_BLOCK = 1024  # noise samples are drawn from the env's RNG this many steps at a time
+
+
+def action_to_float(action: Any) -> float:
+    """Validate one normalised action and return it as a float in [-1, 1] (clipped).
+
+    :raises TypeError: if it cannot be read as a number.
+    :raises ValueError: if it has more than one element or is NaN or infinite.
+    """
+    if action.__class__ is np.ndarray and action.shape == (1,):
+        a = float(action[0])
+    else:
+        try:
+            arr = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"action must be a number or an array of shape (1,), got {action!r}") from exc
+        if arr.size != 1:
+            raise ValueError(f"action must have shape (1,) (one normalised torque), got shape {arr.shape}")
+        a = float(arr.reshape(()))
+    if not math.isfinite(a):
+        raise ValueError(f"action must be finite, in [-1, 1]; got {a}")
+    return -1.0 if a < -1.0 else (1.0 if a > 1.0 else a)
+
+
+class FJMEnv(gym.Env):
+    r"""
+    ## Description
+
+    A single-link flexible-joint manipulator (Pan et al., *Appl. Sci.* 2022, 12, 8511, eq. (1)):
+    a rigid link on an elastic joint driven by a motor,
+
+    ``I q̈ + K (q − θ) + M g L sin q = w1``,   ``J θ̈ − K (q − θ) = u + w2``,
+
+    with a mismatched disturbance ``w1`` on the link and a matched one ``w2`` on the motor.
+    The goal is to make the link angle ``y = q`` track a reference ``y_d(t)``. The plant is
+    integrated over each control period ``dt`` (default 1e-4 s, 10 kHz: the paper's gains need it,
+    NOTES.md §14) by fixed-step 4th-order Runge–Kutta (``substeps`` per period) with the torque
+    held. The model, the integrator and the disturbances are compiled kernels
+    (:mod:`fjm_gym.dynamics`) that the controllers and tests share.
+
+    Physical constants (Section 5): ``M = 0.25 kg``, ``g = 9.8 m/s²``, ``L = 0.45 m``,
+    ``K = 5 N·m/rad``, ``I = 0.05 kg·m²``, ``J = 0.0005 kg·m²``.
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``: the motor torque ``u = action · u_max`` (N·m). Actions
+    outside [-1, 1] are clipped; NaN or infinite actions raise ``ValueError``. ``u_max`` is
+    2e4 N·m by default, large enough that the paper's controllers, which ask for torques of
+    order 10³ N·m in the first milliseconds, are never clipped (NOTES.md §15); the
+    ``saturation`` scenario sets 5 N·m.
+
+    ## Observation Space
+
+    ``Box(float64, (9,))`` with finite bounds:
+
+    | index | observation | unit | bound |
+    |---|---|---|---|
+    | 0 | measured link angle q | rad | ``state_bound[0]`` (100) |
+    | 1 | measured link speed q̇ | rad/s | ``state_bound[1]`` (1e4) |
+    | 2 | measured motor angle θ | rad | ``state_bound[2]`` (100) |
+    | 3 | measured motor speed θ̇ | rad/s | ``state_bound[3]`` (1e5) |
+    | 4–8 | ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾`` | rad, rad/sᵏ | 1e2, 1e3, 1e4, 1e5, 1e6 |
+
+    Measurements are the true state plus Gaussian noise of standard deviation ``noise_std``
+    (per state) drawn from the env's seeded RNG, clipped to the bounds.
+
+    ## Rewards
+
+    ``r = −min(e1², π²) − effort_weight · (u/u_max)²`` with ``e1 = q − y_d`` (true, noise-free)
+    after the step; ``r ∈ [−π² − effort_weight, 0]``. ``effort_weight`` is 0 by default.
+
+    ## Starting State
+
+    ``x(0) = x0 = [0.5, 0, 0, 0]`` (Section 5) plus, per reset, a uniform perturbation of
+    half-width ``x0_spread`` (0 by default). ``reset(options={"x0": [...]})`` sets the initial
+    state of that episode and ``options={"x0_spread": ...}`` randomises it.
+
+    ## Episode End
+
+    Terminated when the true state leaves ``state_bound`` or becomes non-finite
+    (``info["diverged"] = True``; the observation and ``info`` then hold the last finite state and
+    the reward is its lower bound). Truncated by the registered time limit: 100 000 steps (10 s)
+    for ``FJM-v0``.
+
+    ## Info
+
+    ``time`` (s), ``state`` (true ``[q, q̇, θ, θ̇]``), ``reference`` (``y_d … y_d⁽⁴⁾``),
+    ``torque`` (N·m applied during the step), ``d1`` and ``d2`` (the true lumped disturbances of
+    eq. (3), rad/s², at the new state), ``diverged``. ``reset`` also returns ``params`` (this
+    episode's true :class:`FJMParams`).
+
+    ## Arguments
+
+    ``gym.make("FJM-v0", scenario="paper", render_mode=None, **overrides)``: ``scenario`` is one
+    of ``paper`` (Section 5.2, default), ``paper-noise`` (Section 5.1), ``load-mass``,
+    ``saturation``, ``randomized`` (:data:`fjm_gym.scenarios.SCENARIOS`); every field of
+    :class:`fjm_gym.scenarios.FJMConfig` can be overridden by keyword (``dt``, ``substeps``,
+    ``disturbance``, ``d2_reading``, ``reference``, ``noise_std``, ``x0``, ``u_max``, ...).
+    ``render_mode`` is ``"rgb_array"`` or ``"human"``.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}
+
+    def __init__(self, scenario: str = "paper", render_mode: str | None = None, **overrides: Any) -> None:
+        self.config: FJMConfig = make_config(scenario, **overrides)
+        self.scenario = scenario
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        cfg = self.config
+        self.dt: float = cfg.dt
+        self.u_max: float = cfg.u_max
+        self.nominal_params: FJMParams = cfg.nominal
+        self.true_params: FJMParams = cfg.params
+
+        self._bound = np.array(cfg.state_bound, dtype=np.float64)
+        high = np.concatenate([self._bound, REFERENCE_BOUND])
+        self.observation_space = spaces.Box(-high, high, dtype=np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+        self._noise_std = np.array(cfg.noise_std, dtype=np.float64)
+        self._noisy = bool(np.any(self._noise_std > 0))
+        self._x = np.array(cfg.x0, dtype=np.float64)
+        self._out = np.zeros(OUT_SIZE)
+        self._obs = np.zeros(9)
+        self._k = 0
+        self._torque = 0.0
+        self._diverged = False
+        self._noise = np.zeros((_NOISE_BLOCK, 4))
+        self._noise_i = _NOISE_BLOCK
+        self._renderer = None
+        self._configure_episode(None)
+
+    # -- episode set-up -----------------------------------------------------------------------
+    def _configure_episode(self, rng: np.random.Generator | None) -> None:
+        """Draw this episode's true parameters, disturbance and reference (``rng`` None: none)."""
+        cfg = self.config
+        params = cfg.params
+        if rng is not None and cfg.load_mass_ratio is not None:
+            ratio = rng.uniform(*cfg.load_mass_ratio)
+            params = params.replace(M=params.M * ratio, I=params.I * ratio)
+        if rng is not None and cfg.param_spread > 0:
+            f = rng.uniform(1 - cfg.param_spread, 1 + cfg.param_spread, size=5)
+            params = params.replace(M=params.M * f[0], L=params.L * f[1], K=params.K * f[2], I=params.I * f[3], J=params.J * f[4])
+        self.true_params = params
+        self._p = params.as_array()
+        self._w2_in = w2_inertia(cfg.d2_reading, self._p)
+
+        dist = cfg.disturbance
+        if is_random_disturbance(dist):
+            dist = draw_random_disturbance(dist, rng if rng is not None else np.random.default_rng(0))
+        self.disturbance_spec = dist
+        self._dist_terms, self._dist_scale = compile_disturbance(dist)
+
+        ref = cfg.reference
+        if is_random_reference(ref):
+            ref = draw_random_reference(ref, rng if rng is not None else np.random.default_rng(0))
+        self.reference_spec = ref
+        self._ref_terms = compile_reference(ref)
+        bound = reference_bound(self._ref_terms)
+        if np.any(bound > REFERENCE_BOUND):
+            raise ValueError(
+                f"reference {ref!r} has derivative bounds {bound.tolist()}, beyond the observation bounds "
+                f"{REFERENCE_BOUND.tolist()}; use smaller amplitudes or frequencies"
+            )
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = {} if options is None else dict(options)
+        unknown = set(options) - {"x0", "x0_spread"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: ['x0', 'x0_spread']")
+        rng = self.np_random
+        self._configure_episode(rng)
+        cfg = self.config
+        x0 = np.array(cfg.x0, dtype=np.float64)
+        if "x0" in options:
+            x0 = FJMConfig._vector("options['x0']", options["x0"], nonneg=False, broadcast=False)
+        spread = np.array(cfg.x0_spread)
+        if "x0_spread" in options:
+            spread = FJMConfig._vector("options['x0_spread']", options["x0_spread"], nonneg=True)
+        x0 = x0 + rng.uniform(-1.0, 1.0, size=4) * spread
+        if np.any(np.abs(x0) >= self._bound):
+            raise ValueError(f"initial state {x0.tolist()} lies outside state_bound {self._bound.tolist()}")
+        self._x = x0
+        self._k = 0
+        self._torque = 0.0
+        self._diverged = False
+        self._noise_i = _NOISE_BLOCK
+        observe(0.0, self._x, self._p, self._w2_in, self._dist_terms, self._dist_scale, self._ref_terms, self._out)
+        obs = self._observation()
+        info = self._info()
+        info["params"] = self.true_params
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    # -- stepping ------------------------------------------------------------------------------
+    def _observation(self) -> np.ndarray:
+        obs = self._out[:9].copy()
+        if self._noisy:
+            if self._noise_i == _NOISE_BLOCK:
+                self._noise = self.np_random.standard_normal((_NOISE_BLOCK, 4))
+                self._noise_i = 0
+            obs[:4] += self._noise[self._noise_i] * self._noise_std
+            self._noise_i += 1
+            np.clip(obs[:4], -self._bound, self._bound, out=obs[:4])
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        out = self._out
+        return {
+            "time": self._k * self.dt,
+            "state": out[:4].copy(),
+            "reference": out[4:9].copy(),
+            "torque": self._torque,
+            "d1": out[OUT_D1],
+            "d2": out[OUT_D2],
+            "diverged": self._diverged,
+        }
+
+    def step(self, action):
+        a = action_to_float(action)
+        u = a * self.u_max
+        cfg = self.config
+        diverged = env_step(
+            self._x, self._k * self.dt, u, a, self.dt, cfg.substeps, self._p, self._w2_in,
+            self._dist_terms, self._dist_scale, self._ref_terms, self._bound, cfg.effort_weight, self._out,
+        )
+        self._torque = u
+        if diverged:
+            self._diverged = True
+        else:
+            self._k += 1
+        obs = self._observation()
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(self._out[OUT_REWARD]), diverged, False, self._info()
+
+    # -- accessors -----------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time (s) at the current state."""
+        return self._k * self.dt
+
+    @property
+    def state(self) -> np.ndarray:
+        """A copy of the true state ``[q, q̇, θ, θ̇]``."""
+        return self._x.copy()
+
+    # -- rendering -----------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
+            return None
+        if self._renderer is None:
+            from fjm_gym.rendering import FJMRenderer  # pygame is imported only when rendering
+
+            self._renderer = FJMRenderer(self.render_mode, self.metadata["render_fps"])
+        return self._renderer.draw(self._x[0], self._x[2], self._out[4], self.time)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

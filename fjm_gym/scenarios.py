@@ -1,0 +1,183 @@
+"""Named configurations of FJM-v0: the paper's two simulations and four robustness settings.
+
+Every scenario is an :class:`FJMConfig`; any keyword given to ``gym.make("FJM-v0", ...)``
+overrides the scenario's field of the same name (unknown keywords are errors).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fjm_gym.disturbances import (
+    check_random_disturbance,
+    compile_disturbance,
+    is_random_disturbance,
+)
+from fjm_gym.dynamics import D2_READINGS
+from fjm_gym.params import PAPER_PARAMS, FJMParams
+from fjm_gym.references import compile_reference, draw_random_reference, is_random_reference
+
+__all__ = ["FJMConfig", "SCENARIOS", "make_config", "scenario_names"]
+
+
+@dataclass(frozen=True)
+class FJMConfig:
+    """Everything that defines one FJM-v0 task.
+
+    :param params: the true plant (:class:`FJMParams`, or a dict of its fields).
+    :param nominal_params: the model a controller is given; None means equal to ``params``
+        (the paper). Randomisation (``load_mass_ratio``, ``param_spread``) changes the true
+        plant only, so nominal and true then differ.
+    :param disturbance: disturbance spec (:mod:`fjm_gym.disturbances`); default eq. (51).
+    :param d2_reading: ``"printed"`` (``d2 = w2/I`` as in eq. (3), default) or ``"physical"``
+        (``d2 = w2/J``), NOTES.md §2.
+    :param reference: reference spec (:mod:`fjm_gym.references`); default ``0.5(sin t + sin 0.5t)``.
+    :param noise_std: standard deviation of the Gaussian measurement noise on
+        ``[q, q̇, θ, θ̇]`` (rad, rad/s): a number for all four or four numbers.
+    :param dt: control period (s); the paper's gains need ``dt ≤ 1.25e-4`` (NOTES.md §14).
+    :param substeps: RK4 sub-steps per control period (torque held).
+    :param x0: initial true state ``[q, q̇, θ, θ̇]``.
+    :param x0_spread: half-width of a uniform perturbation of ``x0`` drawn at every reset.
+    :param u_max: torque (N·m) that the action 1.0 stands for; the action is clipped to [-1, 1],
+        so ``u_max`` is also the torque limit.
+    :param effort_weight: weight of ``(u/u_max)²`` in the reward.
+    :param load_mass_ratio: ``(low, high)``: at every reset the true link mass M and inertia I
+        are both multiplied by a ratio drawn uniformly from this range (a heavier or lighter
+        load of the same shape); None: off.
+    :param param_spread: at every reset the true M, L, K, I, J are each multiplied by a factor
+        uniform in ``[1 − s, 1 + s]``; 0: off.
+    :param state_bound: bounds on ``|q|, |q̇|, |θ|, |θ̇|``; leaving them ends the episode as
+        diverged. They are also the observation bounds.
+    """
+
+    params: FJMParams = PAPER_PARAMS
+    nominal_params: FJMParams | None = None
+    disturbance: Any = "paper"
+    d2_reading: str = "printed"
+    reference: Any = "paper"
+    noise_std: Any = 0.0
+    dt: float = 1e-4
+    substeps: int = 1
+    x0: tuple = (0.5, 0.0, 0.0, 0.0)
+    x0_spread: Any = 0.0
+    u_max: float = 2.0e4
+    effort_weight: float = 0.0
+    load_mass_ratio: tuple | None = None
+    param_spread: float = 0.0
+    state_bound: tuple = (100.0, 1.0e4, 100.0, 1.0e5)
+
+    def __post_init__(self) -> None:
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        set_("params", FJMParams.coerce(self.params, "params"))
+        if self.nominal_params is not None:
+            set_("nominal_params", FJMParams.coerce(self.nominal_params, "nominal_params"))
+        if self.d2_reading not in D2_READINGS:
+            raise ValueError(f"d2_reading must be one of {D2_READINGS}, got {self.d2_reading!r}")
+        for name in ("dt", "u_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+                raise TypeError(f"{name} must be a real number, got {value!r}")
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+            set_(name, float(value))
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        set_("noise_std", tuple(self._vector("noise_std", self.noise_std, nonneg=True)))
+        set_("x0", tuple(self._vector("x0", self.x0, nonneg=False, broadcast=False)))
+        set_("x0_spread", tuple(self._vector("x0_spread", self.x0_spread, nonneg=True)))
+        bound = self._vector("state_bound", self.state_bound, nonneg=True, broadcast=False)
+        if np.any(bound <= 0) or not np.all(np.isfinite(bound)):
+            raise ValueError(f"state_bound must be four finite numbers > 0, got {self.state_bound!r}")
+        set_("state_bound", tuple(bound))
+        if np.any(np.abs(np.array(self.x0)) + np.array(self.x0_spread) >= bound):
+            raise ValueError(f"x0 ± x0_spread must lie inside state_bound {tuple(bound)}, got x0={self.x0}")
+        for name in ("effort_weight", "param_spread"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            set_(name, float(value))
+        if self.param_spread >= 1:
+            raise ValueError(f"param_spread must be < 1 (parameters stay positive), got {self.param_spread}")
+        if self.load_mass_ratio is not None:
+            lo, hi = (float(v) for v in self.load_mass_ratio)
+            if not (0 < lo <= hi and math.isfinite(hi)):
+                raise ValueError(f"load_mass_ratio must be (low, high) with 0 < low <= high, got {self.load_mass_ratio!r}")
+            set_("load_mass_ratio", (lo, hi))
+        # Validate the disturbance and reference now, so a bad spec fails at construction.
+        if is_random_disturbance(self.disturbance):
+            check_random_disturbance(self.disturbance)
+        else:
+            compile_disturbance(self.disturbance)
+        if is_random_reference(self.reference):
+            draw_random_reference(self.reference, np.random.default_rng(0))
+        else:
+            compile_reference(self.reference)
+
+    @staticmethod
+    def _vector(name: str, value: Any, nonneg: bool, broadcast: bool = True) -> np.ndarray:
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name} must be a number or four numbers, got {value!r}") from exc
+        if arr.ndim == 0 and broadcast:
+            arr = np.full(4, float(arr))
+        if arr.shape != (4,):
+            raise ValueError(f"{name} must be {'a number or ' if broadcast else ''}four numbers [q, q̇, θ, θ̇], got {value!r}")
+        if not np.all(np.isfinite(arr)) or (nonneg and np.any(arr < 0)):
+            raise ValueError(f"{name} must be finite{' and >= 0' if nonneg else ''}, got {value!r}")
+        return arr
+
+    @property
+    def nominal(self) -> FJMParams:
+        """The parameters a controller is given."""
+        return self.params if self.nominal_params is None else self.nominal_params
+
+    def replace(self, **changes: Any) -> "FJMConfig":
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown FJM-v0 argument(s) {sorted(unknown)}; allowed: {sorted(f.name for f in dataclasses.fields(self))}")
+        return dataclasses.replace(self, **changes)
+
+
+#: Scenario name -> fields that differ from :class:`FJMConfig`'s defaults.
+SCENARIOS: dict[str, dict[str, Any]] = {
+    # Section 5.2: eq. (51) disturbances, no noise, x(0) = [0.5, 0, 0, 0].
+    "paper": {},
+    # Section 5.1: as above plus N(0, 0.1²) noise on all four measured states.
+    "paper-noise": {"noise_std": 0.1},
+    # The paper's future work: the true link mass and inertia differ from the nominal ones
+    # (×0.5 … ×2, drawn per reset); the controllers keep the nominal model.
+    "load-mass": {"load_mass_ratio": (0.5, 2.0), "nominal_params": PAPER_PARAMS},
+    # A realistic motor: the torque is limited to 5 N·m (about 4.5 × the static gravity torque MgL).
+    "saturation": {"u_max": 5.0},
+    # For training and held-out evaluation: true parameters ±20 %, a random disturbance
+    # family, a random multi-sine reference and a random initial link angle, per reset.
+    "randomized": {
+        "nominal_params": PAPER_PARAMS,
+        "param_spread": 0.2,
+        "disturbance": {"kind": "random"},
+        "reference": {"kind": "random-multisine"},
+        "x0": (0.0, 0.0, 0.0, 0.0),
+        "x0_spread": (0.5, 0.0, 0.0, 0.0),
+    },
+}
+
+
+def scenario_names() -> list[str]:
+    return list(SCENARIOS)
+
+
+def make_config(scenario: str = "paper", **overrides: Any) -> FJMConfig:
+    """Build the :class:`FJMConfig` of a named scenario with keyword overrides."""
+    if not isinstance(scenario, str) or scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; allowed: {scenario_names()}")
+    fields = {f.name for f in dataclasses.fields(FJMConfig)}
+    unknown = set(overrides) - fields
+    if unknown:
+        raise ValueError(f"unknown FJM-v0 argument(s) {sorted(unknown)}; allowed: scenario, render_mode, {sorted(fields)}")
+    return FJMConfig(**{**SCENARIOS[scenario], **overrides})
