@@ -263,6 +263,39 @@ class FJMEnv(gym.Env):
             self.render()
         return obs, float(self._out[OUT_REWARD]), diverged, False, self._info()
 
+    # -- compiled loops --------------------------------------------------------------------------
+    def kernel_inputs(self) -> dict[str, Any]:
+        """The arrays and constants the compiled kernels need for the current episode.
+
+        :func:`agents.closed_loop.simulate` and the vector env run the same kernels as
+        :meth:`step` with these, so their trajectories equal the env's.
+        """
+        cfg = self.config
+        return {
+            "x": self._x.copy(), "p": self._p, "w2_in": self._w2_in, "dist_terms": self._dist_terms,
+            "dist_scale": self._dist_scale, "ref_terms": self._ref_terms, "bound": self._bound, "dt": self.dt,
+            "substeps": cfg.substeps, "effort_weight": cfg.effort_weight, "u_max": self.u_max,
+            "noise_std": self._noise_std, "step": self._k,
+        }
+
+    def draw_noise(self, n: int) -> np.ndarray:
+        """The standardised noise rows of the next ``n`` observations, from just after ``reset``.
+
+        Row 0 is the one the reset observation used; rows 1… are those :meth:`step` would use.
+        Consumes the env's RNG exactly as ``n − 1`` steps would. Zeros when noise is off.
+        """
+        if self._k != 0 or self._noise_i != 1:
+            if not self._noisy:
+                return np.zeros((n, 4))
+            raise RuntimeError("draw_noise() must be called right after reset()")
+        if not self._noisy:
+            return np.zeros((n, 4))
+        blocks = [self._noise]
+        while len(blocks) * _NOISE_BLOCK < n:
+            blocks.append(self.np_random.standard_normal((_NOISE_BLOCK, 4)))
+        self._noise_i = _NOISE_BLOCK  # the env's own stream has been handed out
+        return np.concatenate(blocks)[:n]
+
     # -- accessors -----------------------------------------------------------------------------
     @property
     def time(self) -> float:

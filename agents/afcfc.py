@@ -1,0 +1,145 @@
+"""AFCFC: the adaptive fuzzy command-filtered controller (53), after the paper's ref. [30].
+
+The paper prints the structure (53) but leaves l1, r, r̄, the fuzzy basis ψ1, the compensation
+dynamics behind v_i and θ̂(0) to ref. [30], which we do not have (NOTES.md §13). Every choice
+made here is a named argument:
+
+* errors as in the RBCFC: ``e1 = x1 − y_d``, ``e_{i+1} = x_{i+1} − z_i``, ``v_i = e_i − ξ_i``;
+* ``M`` of (53) is the link inertia I and ``B`` a motor viscous damping (0 in this plant);
+* compensation: the structure of (16) with the normalised model of (53) (rates
+  ``k1, k2, k3, k4``, coupling ``K/I``), i.e. ``ξ̇2 = −k2 ξ2 + (K/I)(ξ3 + z2 − α2)``, ξ(0) = 0
+  (:mod:`agents.compensation`, the same block as the RBCFC's);
+* the three command filters are the RBCFC's (:mod:`agents.command_filter`), started at zero;
+* ψ1: :mod:`agents.fuzzy` (inputs x1, x2; ``n_mf`` Gaussian sets each);
+* ``θ̂̇ = r v2² ψᵀψ / (2 l1²) − r̄ θ̂``, integrated exactly over the period with its input held.
+
+The laws, as printed:
+
+``α1 = −k1 e1 + ẏ_d``
+``α2 = (I/K)(−k2 e2 − v2/2 − e1 + z1d − v2 θ̂ ψᵀψ/(2 l1²))``
+``α3 = −k3 e3 − (K/I) e2 + z2d``
+``u  = B (e4 + z3) + K (e3 + z2 − e1 − y_d) + J (−k4 e4 − e3 + z3d)``
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.command_filter import command_filter_matrices
+from agents.compensation import compensation_matrices
+from agents.fuzzy import psi_squared_norm
+from agents.policy import ReferencePolicy
+from agents.rbcfc import advance_filters_and_compensation, scf_output_step
+from agents.signals import (
+    SIG_A1, SIG_A2, SIG_A3, SIG_E1, SIG_E2, SIG_E3, SIG_E4, SIG_THETA, SIG_V1, SIG_V2, SIG_V3,
+    SIG_V4, SIG_XI1, ST_FRESH, ST_THETA, ST_XI, apply_torque,
+)
+from fjm_gym._jit import njit
+
+__all__ = ["AFCFC", "afcfc_act"]
+
+C_K1, C_K2, C_K3, C_K4, C_K, C_I, C_J, C_B = range(8)
+C_L1, C_R, C_RBAR, C_THETA0, C_NMF, C_SPAN1, C_SIG1, C_SPAN2, C_SIG2, C_DT = range(8, 18)
+C_SCF = 18
+C_COMP = C_SCF + 6
+C_SIZE = C_COMP + 28
+
+
+@njit
+def afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
+    """One control step of (53); returns the applied torque (N·m)."""
+    if s[ST_FRESH] == 1.0:
+        s[ST_THETA] = c[C_THETA0]
+    fresh = s[ST_FRESH] == 1.0
+    s[ST_FRESH] = 0.0
+    K, I, J = c[C_K], c[C_I], c[C_J]
+    k_over_i = K / I
+    theta = s[ST_THETA]
+    l1sq2 = 2.0 * c[C_L1] * c[C_L1]
+    psi2 = psi_squared_norm(x[0], x[1], int(c[C_NMF]), c[C_SPAN1], c[C_SIG1], c[C_SPAN2], c[C_SIG2])
+    xi1, xi2, xi3, xi4 = s[ST_XI], s[ST_XI + 1], s[ST_XI + 2], s[ST_XI + 3]
+
+    e1 = x[0] - r[0]
+    v1 = e1 - xi1
+    a1 = -c[C_K1] * e1 + r[1] + alpha1_residual
+    z1, z1d = scf_output_step(s, fresh, False, 0, a1)
+    e2 = x[1] - z1
+    v2 = e2 - xi2
+    a2 = (-c[C_K2] * e2 - 0.5 * v2 - e1 + z1d - v2 * theta * psi2 / l1sq2) / k_over_i
+    z2, z2d = scf_output_step(s, fresh, False, 1, a2)
+    e3 = x[2] - z2
+    v3 = e3 - xi3
+    a3 = -c[C_K3] * e3 - k_over_i * e2 + z2d
+    z3, z3d = scf_output_step(s, fresh, False, 2, a3)
+    e4 = x[3] - z3
+    v4 = e4 - xi4
+    u_cmd = c[C_B] * (e4 + z3) + K * (e3 + z2 - e1 - r[0]) + J * (-c[C_K4] * e4 - e3 + z3d)
+    u = apply_torque(s, u_cmd, torque_residual, u_max)
+
+    s[SIG_A1], s[SIG_A2], s[SIG_A3] = a1, a2, a3
+    s[SIG_E1], s[SIG_E2], s[SIG_E3], s[SIG_E4] = e1, e2, e3, e4
+    s[SIG_V1], s[SIG_V2], s[SIG_V3], s[SIG_V4] = v1, v2, v3, v4
+    for i in range(4):
+        s[SIG_XI1 + i] = s[ST_XI + i]
+    s[SIG_THETA] = theta
+
+    # θ̂̇ = a − r̄ θ̂ with a held: exact over the period.
+    drive = c[C_R] * v2 * v2 * psi2 / l1sq2
+    rbar = c[C_RBAR]
+    decay = math.exp(-rbar * c[C_DT])
+    s[ST_THETA] = decay * theta + (1.0 - decay) * drive / rbar
+    advance_filters_and_compensation(s, c[C_SCF:C_SCF + 6], c[C_COMP:C_COMP + 28], a1, a2, a3)
+    return u
+
+
+class AFCFC(ReferencePolicy):
+    """Adaptive fuzzy command-filtered controller (53), reconstructed (see the module docstring).
+
+    :param env: an FJM env (or wrapper): nominal parameters, ``dt`` and ``u_max`` come from it.
+    :param k1: gain (Section 5.2: 7).
+    :param k2: gain (25).
+    :param k3: gain (8).
+    :param k4: gain (8).
+    :param omega_n: command-filter bandwidth (1100 rad/s, as the RBCFC's).
+    :param zeta: command-filter damping (0.8).
+    :param l1: fuzzy design constant l1 (our choice: 1.0).
+    :param r: adaptation gain r (our choice: 10).
+    :param r_bar: σ-modification leakage r̄ (our choice: 0.1 1/s).
+    :param theta0: θ̂(0) (our choice: 0).
+    :param n_mf: Gaussian membership functions per input (our choice: 5).
+    :param span: centres of the sets on x1 span ±span[0] rad, on x2 ±span[1] rad/s ((1, 2)).
+    :param sigma: widths of the sets on x1 and x2 ((0.5, 1.0)).
+    :param B: motor viscous damping in (53) (0: this plant has none).
+    """
+
+    kind = "afcfc"
+
+    def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
+                 omega_n: float = 1100.0, zeta: float = 0.8, l1: float = 1.0, r: float = 10.0,
+                 r_bar: float = 0.1, theta0: float = 0.0, n_mf: int = 5, span=(1.0, 2.0), sigma=(0.5, 1.0),
+                 B: float = 0.0, **model) -> None:
+        super().__init__(env, **model)
+        self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, l1=l1, r=r, r_bar=r_bar)
+        if isinstance(n_mf, bool) or not isinstance(n_mf, (int, np.integer)) or n_mf < 1:
+            raise ValueError(f"n_mf must be an integer >= 1, got {n_mf!r}")
+        span = tuple(float(v) for v in span)
+        sigma = tuple(float(v) for v in sigma)
+        if len(span) != 2 or len(sigma) != 2:
+            raise ValueError(f"span and sigma must be pairs (x1, x2), got {span!r}, {sigma!r}")
+        self._check_positive(span_x1=span[0], span_x2=span[1], sigma_x1=sigma[0], sigma_x2=sigma[1])
+        if not math.isfinite(theta0) or theta0 < 0 or not math.isfinite(B) or B < 0:
+            raise ValueError(f"theta0 and B must be finite and >= 0, got {theta0!r}, {B!r}")
+        self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, l1=l1, r=r, r_bar=r_bar,
+                          theta0=theta0, n_mf=n_mf, span=span, sigma=sigma, B=B)
+        p = self.nominal
+        c = np.zeros(C_SIZE)
+        c[C_K1:C_K4 + 1] = k1, k2, k3, k4
+        c[C_K], c[C_I], c[C_J], c[C_B] = p.K, p.I, p.J, B
+        c[C_L1], c[C_R], c[C_RBAR], c[C_THETA0] = l1, r, r_bar, theta0
+        c[C_NMF], c[C_SPAN1], c[C_SIG1], c[C_SPAN2], c[C_SIG2] = n_mf, span[0], sigma[0], span[1], sigma[1]
+        c[C_DT] = self.dt
+        c[C_SCF:C_SCF + 6] = command_filter_matrices(omega_n, zeta, self.dt)
+        c[C_COMP:C_COMP + 28] = compensation_matrices((k1, k2, k3, k4), p.K / p.I, self.dt)
+        self.constants = c

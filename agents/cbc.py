@@ -1,0 +1,64 @@
+"""CBC: conventional backstepping, eq. (52) of the paper (its ref. [16]).
+
+``α1 = −k1 e1 + ẏ_d``, ``α2 = (−k2 e2 − e1 + MgL sin x1 + K x1 + I α̇1)/K``,
+``α3 = −k3 e3 − K e2 + α̇2``, ``u = −k4 e4 − e3 − K (x1 − x3) + J α̇3`` with ``e1 = x1 − y_d``,
+``e2 = x2 − α1``, ``e3 = x3 − α2``, ``e4 = x4 − α3``. The α̇_i are analytic, by the chain rule
+along the nominal model (:mod:`agents.codegen.cbc` generates :mod:`agents.cbc_laws`); they need
+``y_d`` up to its 4th derivative, which FJM-v0 observes. No observer, no filter: stateless.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.cbc_laws import cbc_laws
+from agents.policy import ReferencePolicy
+from agents.signals import (
+    SIG_A1, SIG_A1D, SIG_A2, SIG_A2D, SIG_A3, SIG_A3D, SIG_E1, SIG_E2, SIG_E3, SIG_E4, apply_torque,
+)
+from fjm_gym._jit import njit
+
+__all__ = ["CBC", "cbc_act"]
+
+C_M, C_G, C_L, C_K, C_I, C_J, C_K1, C_K2, C_K3, C_K4 = range(10)
+C_SIZE = 10
+
+
+@njit
+def cbc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
+    """One control step of (52); ``alpha1_residual`` Δ is added to α1 (held: dΔ/dt = 0)."""
+    a1, a1d, a2, a2d, a3, a3d, u_cmd = cbc_laws(
+        x[0], x[1], x[2], x[3], r[0], r[1], r[2], r[3], r[4], alpha1_residual,
+        c[C_M], c[C_G], c[C_L], c[C_K], c[C_I], c[C_J], c[C_K1], c[C_K2], c[C_K3], c[C_K4],
+    )
+    u = apply_torque(s, u_cmd, torque_residual, u_max)
+    s[SIG_A1], s[SIG_A2], s[SIG_A3] = a1, a2, a3
+    s[SIG_A1D], s[SIG_A2D], s[SIG_A3D] = a1d, a2d, a3d
+    s[SIG_E1] = x[0] - r[0]
+    s[SIG_E2] = x[1] - a1
+    s[SIG_E3] = x[2] - a2
+    s[SIG_E4] = x[3] - a3
+    return u
+
+
+class CBC(ReferencePolicy):
+    """Conventional backstepping controller (52) with analytic virtual-control derivatives.
+
+    :param env: an FJM env (or wrapper): nominal parameters, ``dt`` and ``u_max`` come from it.
+    :param k1: gain (Section 5.2: 7, as for all three controllers).
+    :param k2: gain (25).
+    :param k3: gain (8).
+    :param k4: gain (8).
+    """
+
+    kind = "cbc"
+
+    def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
+                 **model) -> None:
+        super().__init__(env, **model)
+        self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4)
+        self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4)
+        c = np.zeros(C_SIZE)
+        c[C_M:C_J + 1] = self.nominal.as_array()
+        c[C_K1:C_K4 + 1] = k1, k2, k3, k4
+        self.constants = c

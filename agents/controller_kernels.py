@@ -1,0 +1,37 @@
+"""Dispatch from a controller id to its compiled step, for loops written once for all three."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.afcfc import afcfc_act
+from agents.cbc import cbc_act
+from agents.rbcfc import rbcfc_act
+from agents.signals import SIG_ACTION, apply_torque
+from fjm_gym._jit import njit
+
+RBCFC_ID, CBC_ID, AFCFC_ID, NONE_ID = 0, 1, 2, 3
+KIND_IDS = {"rbcfc": RBCFC_ID, "cbc": CBC_ID, "afcfc": AFCFC_ID, "none": NONE_ID}
+
+
+@njit
+def controller_act(kind, s, c, x, r, alpha1_residual, torque_residual, u_max):
+    """One control step of controller ``kind``; returns the applied torque (N·m).
+
+    ``kind == NONE_ID`` is "no base controller": the torque is the residual alone.
+    """
+    if kind == RBCFC_ID:
+        return rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
+    if kind == CBC_ID:
+        return cbc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
+    if kind == AFCFC_ID:
+        return afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
+    return apply_torque(s, 0.0, torque_residual, u_max)
+
+
+@njit
+def act_batch(kind, states, c, obs, u_max, actions):
+    """``predict`` for ``n`` environments: rows of ``obs`` are FJM-v0 observations."""
+    for i in range(obs.shape[0]):
+        controller_act(kind, states[i], c, obs[i, 0:4], obs[i, 4:9], 0.0, 0.0, u_max)
+        actions[i, 0] = np.float32(states[i, SIG_ACTION])

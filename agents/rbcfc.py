@@ -1,0 +1,157 @@
+"""RBCFC: the paper's proposed controller, eq. (38).
+
+Two model-assisted RESOs (8)–(9) (:mod:`agents.reso`), three second-order command filters (4)
+(:mod:`agents.command_filter`) and the error compensation system (16)
+(:mod:`agents.compensation`), around the command-filtered backstepping laws
+
+``α1 = −k1 e1 + ẏ_d``
+``α2 = (−k2 e2 + K x1 + MgL sin x1 + I z1d − v1 − I d̂1) / K``
+``α3 = −k3 e3 + z2d − K v2``
+``u  = −k4 e4 − K (x1 − x3) + J z3d − v3 − J d̂2``
+
+with ``e1 = x1 − y_d``, ``e_{i+1} = x_{i+1} − z_i``, ``v_i = e_i − ξ_i``, and the nominal
+parameters of the env.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agents.command_filter import command_filter_matrices, command_filter_step
+from agents.compensation import compensation_matrices, compensation_step
+from agents.policy import ReferencePolicy
+from agents.reso import reso_decay, reso_estimate, reso_step
+from agents.signals import (
+    SIG_A1, SIG_A2, SIG_A3, SIG_D1, SIG_D2, SIG_E1, SIG_E2, SIG_E3, SIG_E4, SIG_V1, SIG_V2, SIG_V3,
+    SIG_V4, SIG_XI1, SIG_Z1, ST_FRESH, ST_P1, ST_P2, ST_XI, ST_Z, apply_torque,
+)
+from fjm_gym._jit import njit
+
+__all__ = ["RBCFC", "rbcfc_act", "scf_output_step"]
+
+# Layout of the RBCFC constants vector ``c``.
+C_K1, C_K2, C_K3, C_K4, C_B1, C_B2 = range(6)
+C_M, C_G, C_L, C_K, C_I, C_J = range(6, 12)
+C_DECAY1, C_DECAY2, C_SCF_INIT = 12, 13, 14
+C_SCF = 15  # 6 entries: command filter ZOH matrices
+C_COMP = C_SCF + 6  # 28 entries: compensation ZOH matrices
+C_SIZE = C_COMP + 28
+
+SCF_INITS = ("zero", "lemma1")
+
+
+@njit
+def scf_output_step(s, fresh, init_lemma1, i, alpha):
+    """Read filter ``i``'s outputs ``(z_i, z_id)`` for the signals; start it at α if Lemma 1."""
+    k = ST_Z + 2 * i
+    if fresh and init_lemma1:
+        s[k] = alpha
+        s[k + 1] = 0.0
+    s[SIG_Z1 + 2 * i] = s[k]
+    s[SIG_Z1 + 2 * i + 1] = s[k + 1]
+    return s[k], s[k + 1]
+
+
+@njit
+def advance_filters_and_compensation(s, c_scf, c_comp, a1, a2, a3):
+    """Advance the three command filters and the compensation system over one period."""
+    z1, z1d = command_filter_step(s[ST_Z], s[ST_Z + 1], a1, c_scf)
+    z2, z2d = command_filter_step(s[ST_Z + 2], s[ST_Z + 3], a2, c_scf)
+    z3, z3d = command_filter_step(s[ST_Z + 4], s[ST_Z + 5], a3, c_scf)
+    compensation_step(s[ST_XI:ST_XI + 4], s[ST_Z] - a1, s[ST_Z + 2] - a2, s[ST_Z + 4] - a3, c_comp)
+    s[ST_Z], s[ST_Z + 1], s[ST_Z + 2], s[ST_Z + 3], s[ST_Z + 4], s[ST_Z + 5] = z1, z1d, z2, z2d, z3, z3d
+
+
+@njit
+def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
+    """One control step of eq. (38): compute the torque from measurement ``x`` and reference
+    ``r = [y_d, ẏ_d, …]``, then advance the observers, filters and compensation over the period
+    with ``x`` and the applied torque held. Returns the applied torque (N·m)."""
+    fresh = s[ST_FRESH] == 1.0
+    s[ST_FRESH] = 0.0
+    lemma1 = c[C_SCF_INIT] == 1.0
+    K, I, J = c[C_K], c[C_I], c[C_J]
+    mgl = c[C_M] * c[C_G] * c[C_L]
+    sin_x1 = math.sin(x[0])
+    d1h = reso_estimate(s[ST_P1], c[C_B1], x[1])
+    d2h = reso_estimate(s[ST_P2], c[C_B2], x[3])
+    xi1, xi2, xi3, xi4 = s[ST_XI], s[ST_XI + 1], s[ST_XI + 2], s[ST_XI + 3]
+
+    e1 = x[0] - r[0]
+    v1 = e1 - xi1
+    a1 = -c[C_K1] * e1 + r[1] + alpha1_residual
+    z1, z1d = scf_output_step(s, fresh, lemma1, 0, a1)
+    e2 = x[1] - z1
+    v2 = e2 - xi2
+    a2 = (-c[C_K2] * e2 + K * x[0] + mgl * sin_x1 + I * z1d - v1 - I * d1h) / K
+    z2, z2d = scf_output_step(s, fresh, lemma1, 1, a2)
+    e3 = x[2] - z2
+    v3 = e3 - xi3
+    a3 = -c[C_K3] * e3 + z2d - K * v2
+    z3, z3d = scf_output_step(s, fresh, lemma1, 2, a3)
+    e4 = x[3] - z3
+    v4 = e4 - xi4
+    u_cmd = -c[C_K4] * e4 - K * (x[0] - x[2]) + J * z3d - v3 - J * d2h
+    u = apply_torque(s, u_cmd, torque_residual, u_max)
+
+    s[SIG_D1], s[SIG_D2] = d1h, d2h
+    s[SIG_A1], s[SIG_A2], s[SIG_A3] = a1, a2, a3
+    s[SIG_E1], s[SIG_E2], s[SIG_E3], s[SIG_E4] = e1, e2, e3, e4
+    s[SIG_V1], s[SIG_V2], s[SIG_V3], s[SIG_V4] = v1, v2, v3, v4
+    for i in range(4):
+        s[SIG_XI1 + i] = s[ST_XI + i]
+
+    # Model-assisted RESOs (8)-(9): known parts x3 + g1(x) and u/J + g2(x), nominal model.
+    g1 = -x[2] - K / I * (x[0] - x[2]) - mgl / I * sin_x1
+    g2 = K / J * (x[0] - x[2])
+    s[ST_P1] = reso_step(s[ST_P1], c[C_B1], c[C_DECAY1], x[1], x[2] + g1)
+    s[ST_P2] = reso_step(s[ST_P2], c[C_B2], c[C_DECAY2], x[3], u / J + g2)
+    advance_filters_and_compensation(s, c[C_SCF:C_SCF + 6], c[C_COMP:C_COMP + 28], a1, a2, a3)
+    return u
+
+
+class RBCFC(ReferencePolicy):
+    """The proposed RESO-based command-filtered backstepping controller, eq. (38).
+
+    :param env: an FJM env (or a wrapper of one); its nominal parameters, ``dt`` and ``u_max``
+        are used unless given.
+    :param k1: backstepping gain (Section 5: 7).
+    :param k2: backstepping gain (25).
+    :param k3: backstepping gain (8).
+    :param k4: backstepping gain (8).
+    :param omega_n: command-filter bandwidth ω_n (1100 rad/s).
+    :param zeta: command-filter damping ζ (0.8).
+    :param beta1: RESO (8) gain β1 (50 1/s).
+    :param beta2: RESO (9) gain β2 (50 1/s).
+    :param scf_init: ``"zero"`` (Section 5: filters and compensation start at 0, default) or
+        ``"lemma1"`` (``z_i(0) = α_i(0)``, ``z_id(0) = 0``), NOTES.md §7.
+    :param xi4_rate: ``"printed"`` (``ξ̇4 = −k4 ξ4`` as in (16), default) or ``"lyapunov"``
+        (``−(k4/J) ξ4``, as (35) implies; NOTES.md §5).
+    """
+
+    kind = "rbcfc"
+
+    def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
+                 omega_n: float = 1100.0, zeta: float = 0.8, beta1: float = 50.0, beta2: float = 50.0,
+                 scf_init: str = "zero", xi4_rate: str = "printed", **model) -> None:
+        super().__init__(env, **model)
+        self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, beta1=beta1, beta2=beta2)
+        if scf_init not in SCF_INITS:
+            raise ValueError(f"scf_init must be one of {SCF_INITS}, got {scf_init!r}")
+        if xi4_rate not in ("printed", "lyapunov"):
+            raise ValueError(f"xi4_rate must be 'printed' or 'lyapunov', got {xi4_rate!r}")
+        self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, beta1=beta1, beta2=beta2,
+                          scf_init=scf_init, xi4_rate=xi4_rate)
+        p = self.nominal
+        c = np.zeros(C_SIZE)
+        c[C_K1:C_K4 + 1] = k1, k2, k3, k4
+        c[C_B1], c[C_B2] = beta1, beta2
+        c[C_M:C_J + 1] = p.as_array()
+        c[C_DECAY1], c[C_DECAY2] = reso_decay(beta1, self.dt), reso_decay(beta2, self.dt)
+        c[C_SCF_INIT] = 1.0 if scf_init == "lemma1" else 0.0
+        c[C_SCF:C_SCF + 6] = command_filter_matrices(omega_n, zeta, self.dt)
+        c4 = k4 / p.J if xi4_rate == "lyapunov" else k4
+        c[C_COMP:C_COMP + 28] = compensation_matrices((k1, k2 / p.I, k3, c4), p.K / p.I, self.dt)
+        self.constants = c
