@@ -18,3 +18,10 @@ if "FJM-v0" not in registry:
         max_episode_steps=EPISODE_STEPS,
         vector_entry_point="fjm_gym.vector_env:FJMVectorEnv",
     )
+
+if "FJMResidual-v0" not in registry:
+    register(
+        id="FJMResidual-v0",
+        entry_point="fjm_gym.residual_env:FJMResidualEnv",
+        max_episode_steps=EPISODE_STEPS // 10,  # 10 000 agent steps of 10 control steps: 10 s
+    )

@@ -14,13 +14,18 @@ from fjm_gym.dynamics import w2_inertia
 from fjm_gym.params import FJMParams
 from fjm_gym.references import compile_reference, draw_random_reference, is_random_reference, reference_bound
 from fjm_gym.scenarios import FJMConfig, make_config
-from fjm_gym.step_kernel import OUT_D1, OUT_D2, OUT_REWARD, OUT_SIZE, env_step, observe
+from fjm_gym.references import evaluate_reference
+from fjm_gym.step_kernel import (
+    EP_BOUND, EP_DIST_SCALE, EP_DT, EP_EFFORT, EP_N_SUB, EP_NOISE_I, EP_NOISE_STD, EP_NOISY, EP_OUT, EP_P, EP_SIZE,
+    EP_U_MAX, EP_W2_IN, EP_X, OUT_D1, OUT_D2, STEP_BAD_ACTION, STEP_DIVERGED, STEP_NEED_NOISE, packed_observe, packed_step,
+)
 
 __all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float"]
 
 #: Observation bounds of ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾``; a reference exceeding them is refused.
 REFERENCE_BOUND = np.array([1e2, 1e3, 1e4, 1e5, 1e6])
 _NOISE_BLOCK = 1024  # noise samples are drawn from the env's RNG this many steps at a time
+_F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)  # action dtypes the compiled step reads directly
 
 
 def action_to_float(action: Any) -> float:
@@ -144,16 +149,25 @@ class FJMEnv(gym.Env):
         self.observation_space = spaces.Box(-high, high, dtype=np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
+        # Everything the compiled step reads or advances, in one vector (see step_kernel.EP_*):
+        # one array argument instead of a dozen is what makes a step cheap.
+        self._ep = np.zeros(EP_SIZE)
+        self._ep[EP_DT] = cfg.dt
+        self._ep[EP_N_SUB] = cfg.substeps
+        self._ep[EP_U_MAX] = cfg.u_max
+        self._ep[EP_EFFORT] = cfg.effort_weight
+        self._ep[EP_BOUND] = self._bound
+        self._ep[EP_NOISE_STD] = cfg.noise_std
         self._noise_std = np.array(cfg.noise_std, dtype=np.float64)
         self._noisy = bool(np.any(self._noise_std > 0))
-        self._x = np.array(cfg.x0, dtype=np.float64)
-        self._out = np.zeros(OUT_SIZE)
-        self._obs = np.zeros(9)
+        self._ep[EP_NOISY] = float(self._noisy)
+        self._ep[EP_X] = cfg.x0
+        self._x = self._ep[EP_X]  # views: the kernel advances them in place
+        self._out = self._ep[EP_OUT]
         self._k = 0
-        self._torque = 0.0
-        self._diverged = False
+        self._action = np.zeros(1)  # holds a validated action that is not a float32/float64 (1,) array
         self._noise = np.zeros((_NOISE_BLOCK, 4))
-        self._noise_i = _NOISE_BLOCK
+        self._ep[EP_NOISE_I] = _NOISE_BLOCK
         self._renderer = None
         self._configure_episode(None)
 
@@ -171,12 +185,15 @@ class FJMEnv(gym.Env):
         self.true_params = params
         self._p = params.as_array()
         self._w2_in = w2_inertia(cfg.d2_reading, self._p)
+        self._ep[EP_P] = self._p
+        self._ep[EP_W2_IN] = self._w2_in
 
         dist = cfg.disturbance
         if is_random_disturbance(dist):
             dist = draw_random_disturbance(dist, rng if rng is not None else np.random.default_rng(0))
         self.disturbance_spec = dist
         self._dist_terms, self._dist_scale = compile_disturbance(dist)
+        self._ep[EP_DIST_SCALE] = self._dist_scale
 
         ref = cfg.reference
         if is_random_reference(ref):
@@ -208,60 +225,56 @@ class FJMEnv(gym.Env):
         x0 = x0 + rng.uniform(-1.0, 1.0, size=4) * spread
         if np.any(np.abs(x0) >= self._bound):
             raise ValueError(f"initial state {x0.tolist()} lies outside state_bound {self._bound.tolist()}")
-        self._x = x0
+        self._ep[EP_X] = x0
+        self._x = self._ep[EP_X]
         self._k = 0
-        self._torque = 0.0
-        self._diverged = False
-        self._noise_i = _NOISE_BLOCK
-        observe(0.0, self._x, self._p, self._w2_in, self._dist_terms, self._dist_scale, self._ref_terms, self._out)
-        obs = self._observation()
-        info = self._info()
-        info["params"] = self.true_params
+        if self._noisy:
+            self._new_noise_block()
+        obs = np.empty(9)
+        packed_observe(self._ep, 0, self._dist_terms, self._ref_terms, self._noise, obs)
+        out = self._out
+        info = {
+            "time": 0.0, "state": out[0:4].copy(), "reference": out[4:9].copy(), "torque": 0.0,
+            "d1": float(out[OUT_D1]), "d2": float(out[OUT_D2]), "diverged": False, "params": self.true_params,
+        }
         if self.render_mode == "human":
             self.render()
         return obs, info
 
     # -- stepping ------------------------------------------------------------------------------
-    def _observation(self) -> np.ndarray:
-        obs = self._out[:9].copy()
-        if self._noisy:
-            if self._noise_i == _NOISE_BLOCK:
-                self._noise = self.np_random.standard_normal((_NOISE_BLOCK, 4))
-                self._noise_i = 0
-            obs[:4] += self._noise[self._noise_i] * self._noise_std
-            self._noise_i += 1
-            np.clip(obs[:4], -self._bound, self._bound, out=obs[:4])
-        return obs
-
-    def _info(self) -> dict[str, Any]:
-        out = self._out
-        return {
-            "time": self._k * self.dt,
-            "state": out[:4].copy(),
-            "reference": out[4:9].copy(),
-            "torque": self._torque,
-            "d1": out[OUT_D1],
-            "d2": out[OUT_D2],
-            "diverged": self._diverged,
-        }
+    def _new_noise_block(self) -> None:
+        self._noise = self.np_random.standard_normal((_NOISE_BLOCK, 4))
+        self._ep[EP_NOISE_I] = 0
 
     def step(self, action):
-        a = action_to_float(action)
-        u = a * self.u_max
-        cfg = self.config
-        diverged = env_step(
-            self._x, self._k * self.dt, u, a, self.dt, cfg.substeps, self._p, self._w2_in,
-            self._dist_terms, self._dist_scale, self._ref_terms, self._bound, cfg.effort_weight, self._out,
-        )
-        self._torque = u
-        if diverged:
-            self._diverged = True
+        # Fast path: a float32/float64 array of shape (1,) (what agents and action_space.sample()
+        # give) goes to the compiled step as it is; the kernel checks finiteness and clips.
+        if action.__class__ is np.ndarray and action.shape == (1,) and (action.dtype is _F32 or action.dtype is _F64):
+            act = action
         else:
-            self._k += 1
-        obs = self._observation()
+            act = self._action
+            act[0] = action_to_float(action)
+        obs = np.empty(9)
+        state = np.empty(4)
+        ref = np.empty(5)
+        status, k, time, reward, torque, d1, d2 = packed_step(
+            self._ep, self._k, act, self._dist_terms, self._ref_terms, self._noise, obs, state, ref
+        )
+        while status >= STEP_NEED_NOISE:
+            if status == STEP_BAD_ACTION:
+                action_to_float(action)  # raises the error that names the problem
+                raise ValueError(f"action must be finite, in [-1, 1]; got {action!r}")
+            self._new_noise_block()
+            status, k, time, reward, torque, d1, d2 = packed_step(
+                self._ep, self._k, act, self._dist_terms, self._ref_terms, self._noise, obs, state, ref
+            )
+        self._k = k
         if self.render_mode == "human":
             self.render()
-        return obs, float(self._out[OUT_REWARD]), diverged, False, self._info()
+        diverged = status == STEP_DIVERGED
+        info = {"time": time, "state": state, "reference": ref, "torque": torque, "d1": d1, "d2": d2,
+                "diverged": diverged}
+        return obs, reward, diverged, False, info
 
     # -- compiled loops --------------------------------------------------------------------------
     def kernel_inputs(self) -> dict[str, Any]:
@@ -275,7 +288,7 @@ class FJMEnv(gym.Env):
             "x": self._x.copy(), "p": self._p, "w2_in": self._w2_in, "dist_terms": self._dist_terms,
             "dist_scale": self._dist_scale, "ref_terms": self._ref_terms, "bound": self._bound, "dt": self.dt,
             "substeps": cfg.substeps, "effort_weight": cfg.effort_weight, "u_max": self.u_max,
-            "noise_std": self._noise_std, "step": self._k,
+            "noise_std": self._noise_std.copy(), "step": self._k,
         }
 
     def draw_noise(self, n: int) -> np.ndarray:
@@ -284,7 +297,7 @@ class FJMEnv(gym.Env):
         Row 0 is the one the reset observation used; rows 1… are those :meth:`step` would use.
         Consumes the env's RNG exactly as ``n − 1`` steps would. Zeros when noise is off.
         """
-        if self._k != 0 or self._noise_i != 1:
+        if self._k != 0 or self._ep[EP_NOISE_I] != 1:
             if not self._noisy:
                 return np.zeros((n, 4))
             raise RuntimeError("draw_noise() must be called right after reset()")
@@ -293,7 +306,7 @@ class FJMEnv(gym.Env):
         blocks = [self._noise]
         while len(blocks) * _NOISE_BLOCK < n:
             blocks.append(self.np_random.standard_normal((_NOISE_BLOCK, 4)))
-        self._noise_i = _NOISE_BLOCK  # the env's own stream has been handed out
+        self._ep[EP_NOISE_I] = _NOISE_BLOCK  # the env's own stream has been handed out
         return np.concatenate(blocks)[:n]
 
     # -- accessors -----------------------------------------------------------------------------
@@ -305,7 +318,7 @@ class FJMEnv(gym.Env):
     @property
     def state(self) -> np.ndarray:
         """A copy of the true state ``[q, q̇, θ, θ̇]``."""
-        return self._x.copy()
+        return self._ep[EP_X].copy()
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self):
@@ -316,7 +329,9 @@ class FJMEnv(gym.Env):
             from fjm_gym.rendering import FJMRenderer  # pygame is imported only when rendering
 
             self._renderer = FJMRenderer(self.render_mode, self.metadata["render_fps"])
-        return self._renderer.draw(self._x[0], self._x[2], self._out[4], self.time)
+        ref = np.empty(5)
+        evaluate_reference(self._k * self.dt, self._ref_terms, ref)
+        return self._renderer.draw(float(self._x[0]), float(self._x[2]), float(ref[0]), self._k * self.dt)
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -47,11 +47,12 @@ REFERENCE_PRESETS: dict[str, Any] = {
     "paper": {"kind": "multisine", "amplitudes": [0.5, 0.5], "frequencies": [1 / (2 * math.pi), 0.5 / (2 * math.pi)]},
 }
 
+_REQUIRED = object()
 _KEYS = {
-    "sine": {"kind": None, "amplitude": None, "frequency": None, "phase": 0.0, "offset": 0.0},
-    "multisine": {"kind": None, "amplitudes": None, "frequencies": None, "phases": None, "offset": 0.0},
-    "random-multisine": {"kind": None, "n": 3, "amplitude": 0.5, "frequency": (0.05, 0.5), "seed": None},
-    "quintic-step": {"kind": None, "initial": 0.0, "final": None, "start": None, "duration": None},
+    "sine": {"kind": _REQUIRED, "amplitude": _REQUIRED, "frequency": _REQUIRED, "phase": 0.0, "offset": 0.0},
+    "multisine": {"kind": _REQUIRED, "amplitudes": _REQUIRED, "frequencies": _REQUIRED, "phases": None, "offset": 0.0},
+    "random-multisine": {"kind": _REQUIRED, "n": 3, "amplitude": 0.5, "frequency": (0.05, 0.5), "seed": None},
+    "quintic-step": {"kind": _REQUIRED, "initial": 0.0, "final": _REQUIRED, "start": _REQUIRED, "duration": _REQUIRED},
 }
 
 
@@ -71,7 +72,7 @@ def _resolve(spec: Any, name: str) -> Mapping:
         raise ValueError(f"{name}: unknown reference kind {kind!r}; allowed: {sorted(_KEYS)}")
     _check_keys(spec, list(_KEYS[kind]), f"{name} (kind {kind!r})")
     for key, default in _KEYS[kind].items():
-        if default is None and key not in spec and key != "phases":
+        if default is _REQUIRED and key not in spec:
             raise ValueError(f"{name} (kind {kind!r}) needs key {key!r}")
     return spec
 

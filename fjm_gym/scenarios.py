@@ -150,16 +150,20 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "paper": {},
     # Section 5.1: as above plus N(0, 0.1²) noise on all four measured states.
     "paper-noise": {"noise_std": 0.1},
-    # The paper's future work: the true link mass and inertia differ from the nominal ones
-    # (×0.5 … ×2, drawn per reset); the controllers keep the nominal model.
-    "load-mass": {"load_mass_ratio": (0.5, 2.0), "nominal_params": PAPER_PARAMS},
+    # The paper's future work: a payload makes the true link mass and inertia larger than the
+    # nominal ones (×1 … ×2, drawn per reset); the controllers keep the nominal model. Lighter
+    # links are left out on purpose: with the paper's gains the RBCFC diverges once the true
+    # K/I exceeds the nominal one by more than about 12 % (ratio < 0.88; README, "Robustness").
+    "load-mass": {"load_mass_ratio": (1.0, 2.0), "nominal_params": PAPER_PARAMS},
     # A realistic motor: the torque is limited to 5 N·m (about 4.5 × the static gravity torque MgL).
     "saturation": {"u_max": 5.0},
-    # For training and held-out evaluation: true parameters ±20 %, a random disturbance
-    # family, a random multi-sine reference and a random initial link angle, per reset.
+    # For training: true parameters ±5 % and a payload ×1 … ×1.5, a random disturbance family,
+    # a random multi-sine reference and a random initial link angle, per reset. (±5 % keeps the
+    # true K/I within the RBCFC's stability margin, see "load-mass".)
     "randomized": {
         "nominal_params": PAPER_PARAMS,
-        "param_spread": 0.2,
+        "param_spread": 0.05,
+        "load_mass_ratio": (1.0, 1.5),
         "disturbance": {"kind": "random"},
         "reference": {"kind": "random-multisine"},
         "x0": (0.0, 0.0, 0.0, 0.0),

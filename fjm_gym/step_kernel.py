@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from fjm_gym._jit import njit
 from fjm_gym.dynamics import lumped_disturbances, plant_step
 from fjm_gym.references import evaluate_reference
@@ -58,3 +60,84 @@ def env_step(x, t, u, u_norm, dt, n_sub, p, w2_in, dist_terms, dist_scale, ref_t
     observe(t + dt, x, p, w2_in, dist_terms, dist_scale, ref_terms, out)
     out[OUT_REWARD] = reward(out[OUT_E1], u_norm, effort_weight)
     return False
+
+
+# -- the packed step used by FJMEnv.step ---------------------------------------------------------
+# A call of a compiled function costs about 40 ns per array argument, more than the RK4 step
+# itself, so FJMEnv keeps everything one episode needs in a single float64 vector ``ep``.
+EP_X = slice(0, 4)  # true state [q, q̇, θ, θ̇], advanced in place
+EP_NOISE_I = 4  # row of the noise block the next observation uses
+EP_DT, EP_N_SUB, EP_U_MAX, EP_EFFORT, EP_W2_IN, EP_DIST_SCALE, EP_NOISY = 5, 6, 7, 8, 9, 10, 11
+EP_P = slice(12, 18)  # [M, g, L, K, I, J] of the true plant
+EP_BOUND = slice(18, 22)  # state_bound, also the observation bound of entries 0–3
+EP_NOISE_STD = slice(22, 26)
+EP_OUT = slice(26, 26 + OUT_SIZE)  # the ``out`` buffer of env_step at the current state
+EP_SIZE = 26 + OUT_SIZE
+
+#: Status codes returned by :func:`packed_step`.
+STEP_OK, STEP_DIVERGED, STEP_NEED_NOISE, STEP_BAD_ACTION = 0, 1, 2, 3
+
+
+@njit
+def measure(out, noise, i, noisy, noise_std, bound, obs):
+    """``obs`` = the true state plus noise row ``i`` (clipped to the bounds), then the reference."""
+    for j in range(4):
+        if noisy:
+            m = out[j] + noise[i, j] * noise_std[j]
+            if m > bound[j]:
+                m = bound[j]
+            elif m < -bound[j]:
+                m = -bound[j]
+            obs[j] = m
+        else:
+            obs[j] = out[j]
+    for j in range(4, 9):
+        obs[j] = out[j]
+
+
+@njit
+def packed_observe(ep, k, dist_terms, ref_terms, noise, obs):
+    """Fill ``ep``'s ``out`` at step ``k``'s time and write the (noisy) observation into ``obs``."""
+    out = ep[EP_OUT]
+    observe(k * ep[EP_DT], ep[EP_X], ep[EP_P], ep[EP_W2_IN], dist_terms, ep[EP_DIST_SCALE], ref_terms, out)
+    i = int(ep[EP_NOISE_I])
+    noisy = ep[EP_NOISY] != 0.0
+    measure(out, noise, i, noisy, ep[EP_NOISE_STD], ep[EP_BOUND], obs)
+    if noisy:
+        ep[EP_NOISE_I] = i + 1
+
+
+@njit
+def packed_step(ep, k, action, dist_terms, ref_terms, noise, obs, state, ref):
+    """One ``FJMEnv.step`` from step index ``k``: validate and clip ``action[0]``, run
+    :func:`env_step`, and write the observation, the true state and the reference.
+
+    Returns ``(status, k, time, reward, torque, d1, d2)``. ``STEP_NEED_NOISE`` (the noise block
+    is used up) and ``STEP_BAD_ACTION`` (NaN or infinite) return before anything is changed.
+    """
+    noisy = ep[EP_NOISY] != 0.0
+    i = int(ep[EP_NOISE_I])
+    if noisy and i >= noise.shape[0]:
+        return STEP_NEED_NOISE, k, 0.0, 0.0, 0.0, 0.0, 0.0
+    a = np.float64(action[0])
+    if not math.isfinite(a):
+        return STEP_BAD_ACTION, k, 0.0, 0.0, 0.0, 0.0, 0.0
+    if a < -1.0:
+        a = -1.0
+    elif a > 1.0:
+        a = 1.0
+    u = a * ep[EP_U_MAX]
+    dt = ep[EP_DT]
+    out = ep[EP_OUT]
+    diverged = env_step(ep[EP_X], k * dt, u, a, dt, int(ep[EP_N_SUB]), ep[EP_P], ep[EP_W2_IN], dist_terms,
+                        ep[EP_DIST_SCALE], ref_terms, ep[EP_BOUND], ep[EP_EFFORT], out)
+    if not diverged:
+        k += 1
+    measure(out, noise, i, noisy, ep[EP_NOISE_STD], ep[EP_BOUND], obs)
+    if noisy:
+        ep[EP_NOISE_I] = i + 1
+    for j in range(4):
+        state[j] = out[j]
+    for j in range(5):
+        ref[j] = out[4 + j]
+    return (STEP_DIVERGED if diverged else STEP_OK), k, k * dt, out[OUT_REWARD], u, out[OUT_D1], out[OUT_D2]
