@@ -39,6 +39,8 @@ class Args:
     start: str = "snapshot"  # episode start: snapshot (random time of a base-only run) or zero
     n_envs: int = 2  # parallel training envs (DummyVecEnv)
     learning_rate: float = 3e-4  # optimiser step size
+    learning_starts: int = 2_000  # SAC/TD3: random-free warm-up steps before the first gradient step
+    gamma: float = 0.99  # discount per agent step (0.99: a horizon of ~0.1 s at 1 kHz)
     net: int = 64  # width of the two hidden layers of actor and critic
     eval_every: int = 20_000  # agent steps between validation evaluations
     checkpoint_every: int = 20_000  # agent steps between checkpoints
@@ -122,13 +124,13 @@ def build_model(args: Args, env, tb: str):
     kwargs = dict(seed=args.seed, verbose=0, tensorboard_log=tb, device=args.device, learning_rate=args.learning_rate)
     net = [args.net, args.net]
     if args.algo == "sac":
-        model = SAC("MlpPolicy", env, buffer_size=300_000, batch_size=256, learning_starts=2_000, gamma=0.99,
+        model = SAC("MlpPolicy", env, buffer_size=300_000, batch_size=256, learning_starts=args.learning_starts, gamma=args.gamma,
                     policy_kwargs=dict(net_arch=net), **kwargs)
     elif args.algo == "td3":
-        model = TD3("MlpPolicy", env, buffer_size=300_000, batch_size=256, learning_starts=2_000, gamma=0.99,
+        model = TD3("MlpPolicy", env, buffer_size=300_000, batch_size=256, learning_starts=args.learning_starts, gamma=args.gamma,
                     action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)), policy_kwargs=dict(net_arch=net), **kwargs)
     else:
-        model = PPO("MlpPolicy", env, n_steps=1024, batch_size=256, gamma=0.99,
+        model = PPO("MlpPolicy", env, n_steps=1024, batch_size=256, gamma=args.gamma,
                     policy_kwargs=dict(net_arch=dict(pi=net, vf=net), log_std_init=-2.0), **kwargs)
     zero_last_actor_layer(model)
     return model
@@ -193,7 +195,22 @@ def main(argv: list[str] | None = None) -> int:
                 self.logger.record("time/agent_steps_per_s", rate)
             return True
 
-    evaluation = EvalCallback(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=max(args.eval_every // args.n_envs, 1),
+    class SeededEval(EvalCallback):
+        """Evaluate on the same validation episodes every time, so "best" compares like with like."""
+
+        def _on_step(self) -> bool:
+            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+                self.eval_env.seed(VALIDATION_SEEDS[0])
+            return super()._on_step()
+
+    if not args.resume:
+        from stable_baselines3.common.evaluation import evaluate_policy
+
+        eval_env.seed(VALIDATION_SEEDS[0])
+        base_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=len(VALIDATION_SEEDS), deterministic=True)
+        print(f"validation return of the untrained policy (= the {args.base} base alone): {base_return:.1f}")
+        (out / "base_return.json").write_text(json.dumps({"validation_return": base_return}))
+    evaluation = SeededEval(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=max(args.eval_every // args.n_envs, 1),
                               best_model_save_path=str(out), log_path=str(out), deterministic=True, verbose=0)
     t0 = time.perf_counter()
     try:

@@ -182,13 +182,13 @@ class FJMResidualEnv(gym.Env):
 
         self._ensure_noise(self._k + n)
         ki = self._ki
-        done, diverged, sum_e2, max_e = residual_control_steps(
+        done, diverged, sum_e2, max_e, sum_u2 = residual_control_steps(
             self._kind, self._s, self._c, ki["u_max"], self._x, self._k, ki["p"], ki["w2_in"], ki["dist_terms"],
             ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"], ki["substeps"], self._noise, ki["noise_std"], n,
             alpha1_res, torque_res, self._out, self._meas,
         )
         self._k += done
-        return done, diverged, sum_e2, max_e
+        return done, diverged, sum_e2, max_e, sum_u2
 
     def _observation(self) -> np.ndarray:
         from agents.signals import SIG_D1, SIG_D2, SIG_U_CMD
@@ -226,7 +226,7 @@ class FJMResidualEnv(gym.Env):
             start_time = self.np_random.integers(0, n_max + 1) * self.dt
         if start_time:
             n = int(round(float(start_time) / self.fjm.dt))
-            done, diverged, _, _ = self._run(n, 0.0, 0.0)
+            done, diverged, _, _, _ = self._run(n, 0.0, 0.0)
             if diverged:
                 raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
         self._d_prev = (self._s[3], self._s[4])
@@ -237,7 +237,7 @@ class FJMResidualEnv(gym.Env):
         a = action_to_float(action)
         res = a * self.residual_scale
         alpha1_res, torque_res = (res, 0.0) if self.residual == "alpha1" else (0.0, res)
-        done, diverged, sum_e2, max_e = self._run(self.action_every, alpha1_res, torque_res)
+        done, diverged, sum_e2, max_e, sum_u2 = self._run(self.action_every, alpha1_res, torque_res)
         penalty = self.effort_weight * a * a + self.chatter_weight * (a - self._prev_action) ** 2
         if diverged:
             self._diverged = True
@@ -250,7 +250,8 @@ class FJMResidualEnv(gym.Env):
         obs = self._observation()
         info = {
             "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[OUT_E1]),
-            "torque": float(self._s[1]), "residual": res, "diverged": diverged,
+            "torque": float(self._s[1]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
+            "diverged": diverged,
         }
         if self.render_mode == "human":
             self.render()

@@ -21,6 +21,7 @@ def residual_control_steps(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_
     """
     sum_e2 = 0.0
     max_e = 0.0
+    sum_u2 = 0.0
     for j in range(n):
         k = k0 + j
         for i in range(4):
@@ -32,9 +33,10 @@ def residual_control_steps(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_
             meas[i] = m
         u = controller_act(kind, s, c, meas, out[4:9], alpha1_residual, torque_residual, u_max)
         if env_step(x, k * dt, u, s[SIG_ACTION], dt, n_sub, p, w2_in, dist_terms, dist_scale, ref_terms, bound, 0.0, out):
-            return j, True, sum_e2, max_e
+            return j, True, sum_e2, max_e, sum_u2
+        sum_u2 += u * u
         e1 = out[OUT_E1]
         sum_e2 += e1 * e1
         if abs(e1) > max_e:
             max_e = abs(e1)
-    return n, False, sum_e2, max_e
+    return n, False, sum_e2, max_e, sum_u2
