@@ -1,6 +1,6 @@
 """Train a residual policy on FJMResidual-v0 with stable-baselines3 (CleanRL-style script).
 
-    python train.py --algo sac --timesteps 200000 --seed 1 --out runs/sac-seed1
+    python train.py --seed 1 --out runs/residual-seed1
 
 The untrained policy is exactly the base controller (the actor's last layer starts at zero).
 TensorBoard logs, periodic evaluation on validation seeds (best model kept), atomic checkpoints,
@@ -29,7 +29,7 @@ from agents.heldout import TRAIN_ENV, VALIDATION_SEEDS
 @dataclass
 class Args:
     algo: str = "sac"  # RL algorithm: sac, td3 or ppo
-    timesteps: int = 200_000  # total agent steps to train (across all envs)
+    timesteps: int = 150_000  # total agent steps to train (across all envs)
     seed: int = 1  # seed of the networks, the envs and the replay sampling
     scenario: str = TRAIN_ENV["scenario"]  # FJM-v0 scenario trained on
     base: str = "rbcfc"  # base controller: rbcfc, cbc, afcfc or none (learning from scratch)
@@ -65,8 +65,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
         parser.error(f"--algo must be one of sac, td3, ppo; got {args.algo!r}")
     if args.base not in ("rbcfc", "cbc", "afcfc", "none"):
         parser.error(f"--base must be one of rbcfc, cbc, afcfc, none; got {args.base!r}")
-    if args.base == "none" and args.residual != "torque":
+    if args.base == "none":
         args.residual = "torque"  # from scratch there is no α1 to correct
+        args.start = "zero"  # and no base-only run to take snapshots from
     if args.timesteps < 1 or args.n_envs < 1:
         parser.error("--timesteps and --n-envs must be >= 1")
     return args
@@ -84,11 +85,11 @@ def _field_help() -> dict[str, str]:
     return helps
 
 
-def make_env(args: Args, seed: int, training: bool = True):
+def make_env(args: Args, seed: int):
     def thunk():
         env = gym.make(
             "FJMResidual-v0", scenario=args.scenario, base=args.base, residual=args.residual,
-            action_every=args.action_every, start=args.start if training else "snapshot",
+            action_every=args.action_every, start=args.start,
             max_episode_steps=int(round(args.episode_seconds / (1e-4 * args.action_every))),
         )
         env.reset(seed=seed)
@@ -161,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     (out / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
 
     env = VecMonitor(DummyVecEnv([make_env(args, args.seed * 1000 + i) for i in range(args.n_envs)]))
-    eval_env = VecMonitor(DummyVecEnv([make_env(args, s, training=False) for s in VALIDATION_SEEDS]))
+    eval_env = VecMonitor(DummyVecEnv([make_env(args, s) for s in VALIDATION_SEEDS]))
     algo = {"sac": SAC, "td3": TD3, "ppo": PPO}[args.algo]
     if args.resume:
         if not ckpt.exists():
@@ -209,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         eval_env.seed(VALIDATION_SEEDS[0])
         base_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=len(VALIDATION_SEEDS), deterministic=True)
         print(f"validation return of the untrained policy (= the {args.base} base alone): {base_return:.1f}")
-        (out / "base_return.json").write_text(json.dumps({"validation_return": base_return}))
+        (out / "base_return.json").write_text(json.dumps({"validation_return": float(base_return)}))
     evaluation = SeededEval(eval_env, n_eval_episodes=len(VALIDATION_SEEDS), eval_freq=max(args.eval_every // args.n_envs, 1),
                               best_model_save_path=str(out), log_path=str(out), deterministic=True, verbose=0)
     t0 = time.perf_counter()

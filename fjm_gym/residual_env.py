@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from fjm_gym.env import FJMEnv, action_to_float
+from fjm_gym.residual_kernel import residual_agent_step, residual_observation
 from fjm_gym.step_kernel import OUT_E1, OUT_SIZE, observe
 
 __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
@@ -31,11 +32,6 @@ OBSERVATION_NAMES = (
     "slog(u_base / 1 N·m)",  # the base controller's own torque at the last control step
     "previous action",
 )
-
-
-def _slog(x: float) -> float:
-    """Signed logarithm: linear near 0, logarithmic beyond 1, so every scale of an error is seen."""
-    return math.copysign(math.log1p(abs(x)), x)
 
 
 class FJMResidualEnv(gym.Env):
@@ -126,6 +122,8 @@ class FJMResidualEnv(gym.Env):
             raise ValueError(f"action_every must be an integer >= 1, got {action_every!r}")
         if start not in ("zero", "snapshot"):
             raise ValueError(f"start must be 'zero' or 'snapshot', got {start!r}")
+        if start == "snapshot" and base == "none":
+            raise ValueError("start='snapshot' needs a base controller to run up to the start time; use start='zero'")
         if residual_scale is None:
             residual_scale = 0.01 if residual == "alpha1" else (5.0 if base == "none" else 0.1)
         for name, v in (("residual_scale", residual_scale), ("error_floor", error_floor),
@@ -166,43 +164,33 @@ class FJMResidualEnv(gym.Env):
         self._s = new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
-        self._d_prev = (0.0, 0.0)
+        self._d_prev = np.zeros(2)
+        self._obs64 = np.zeros(len(OBSERVATION_NAMES))
         self._diverged = False
 
     # -- helpers --------------------------------------------------------------------------------
     def _ensure_noise(self, k_end: int) -> None:
-        """Make the noise table cover control step ``k_end`` (continuing the env's stream)."""
-        while self._noise.shape[0] <= k_end:
-            extra = (self.fjm.np_random.standard_normal((_NOISE_BLOCK, 4)) if self._noisy
-                     else np.zeros((_NOISE_BLOCK, 4)))
-            self._noise = np.concatenate([self._noise, extra])
+        """Make the noise table cover control step ``k_end``, continuing the env's own stream.
 
-    def _run(self, n: int, alpha1_res: float, torque_res: float):
-        from fjm_gym.residual_kernel import residual_control_steps
+        The table at least doubles each time (amortised O(1) per step). Drawing ``m`` blocks
+        at once gives the same numbers as ``m`` draws of one block (the generator consumes its
+        stream value by value), so the rows equal those FJM-v0's ``step`` would use.
+        """
+        have = self._noise.shape[0]
+        blocks = max(-(-(k_end + 1 - have) // _NOISE_BLOCK), have // _NOISE_BLOCK)
+        shape = (blocks * _NOISE_BLOCK, 4)
+        extra = self.fjm.np_random.standard_normal(shape) if self._noisy else np.zeros(shape)
+        self._noise = np.concatenate([self._noise, extra])
 
-        self._ensure_noise(self._k + n)
-        ki = self._ki
-        done, diverged, sum_e2, max_e, sum_u2 = residual_control_steps(
-            self._kind, self._s, self._c, ki["u_max"], self._x, self._k, ki["p"], ki["w2_in"], ki["dist_terms"],
-            ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"], ki["substeps"], self._noise, ki["noise_std"], n,
-            alpha1_res, torque_res, self._out, self._meas,
-        )
-        self._k += done
-        return done, diverged, sum_e2, max_e, sum_u2
-
-    def _observation(self) -> np.ndarray:
-        from agents.signals import SIG_D1, SIG_D2, SIG_U_CMD
-
-        m, r, s = self._meas, self._out[4:9], self._s
-        d1, d2 = s[SIG_D1], s[SIG_D2]
-        obs = np.array([
-            _slog((m[0] - r[0]) / 1e-4), _slog((m[1] - r[1]) / 1e-3), _slog((m[0] - m[2]) / 1e-2),
-            _slog((m[3] - r[1]) / 1e-2), r[0], r[1], r[2], math.sin(m[0]), d1 / 10.0, d2 / 100.0,
-            _slog((d1 - self._d_prev[0]) / 1e-2), _slog((d2 - self._d_prev[1]) / 1e-1), _slog(s[SIG_U_CMD]),
-            self._prev_action,
-        ])
-        self._d_prev = (d1, d2)
-        return np.clip(obs, -10.0, 10.0).astype(np.float32)
+    def _run(self, n: int, alpha1_res: float, torque_res: float, prev_action: float):
+        """Advance ``n`` control steps and refresh the observation buffer (one compiled call)."""
+        if self._noise.shape[0] <= self._k + n:
+            self._ensure_noise(self._k + n)
+        result = residual_agent_step(self._kind, self._s, self._c, self._u_max, self._x, self._k, *self._plant,
+                                     self._noise, self._noise_std, n, alpha1_res, torque_res, self._out, self._meas,
+                                     self._d_prev, prev_action, self._obs64)
+        self._k += result[0]
+        return result
 
     # -- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -210,34 +198,40 @@ class FJMResidualEnv(gym.Env):
         options = dict(options or {})
         start_time = options.pop("start_time", None)
         _, info = self.fjm.reset(seed=seed, options=options or None)
-        self._ki = self.fjm.kernel_inputs()
-        self._x = self._ki["x"]
-        self._noisy = bool(np.any(self._ki["noise_std"] > 0))
+        ki = self.fjm.kernel_inputs()
+        self._x = ki["x"]
+        self._u_max = ki["u_max"]
+        self._noise_std = ki["noise_std"]
+        self._plant = (ki["p"], ki["w2_in"], ki["dist_terms"], ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"],
+                       ki["substeps"])
+        self._noisy = bool(np.any(self._noise_std > 0))
         self._noise = self.fjm.draw_noise(_NOISE_BLOCK)
         self._s = self._new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
         self._diverged = False
-        observe(0.0, self._x, self._ki["p"], self._ki["w2_in"], self._ki["dist_terms"], self._ki["dist_scale"],
-                self._ki["ref_terms"], self._out)
+        observe(0.0, self._x, *self._plant[:5], self._out)
         self._meas[:] = self._out[:4]
         if start_time is None and self.start == "snapshot":
             n_max = int(round(self.start_time_max / self.dt))
             start_time = self.np_random.integers(0, n_max + 1) * self.dt
         if start_time:
             n = int(round(float(start_time) / self.fjm.dt))
-            done, diverged, _, _, _ = self._run(n, 0.0, 0.0)
+            done, diverged, _, _, _ = self._run(n, 0.0, 0.0, 0.0)
             if diverged:
                 raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
-        self._d_prev = (self._s[3], self._s[4])
+        from agents.signals import SIG_D1, SIG_D2
+
+        self._d_prev[:] = self._s[SIG_D1], self._s[SIG_D2]
+        residual_observation(self._meas, self._out[4:9], self._s, self._d_prev, 0.0, self._obs64)
         info = {"time": self._k * self.fjm.dt, "params": self.fjm.true_params}
-        return self._observation(), info
+        return self._obs64.astype(np.float32), info
 
     def step(self, action):
         a = action_to_float(action)
         res = a * self.residual_scale
         alpha1_res, torque_res = (res, 0.0) if self.residual == "alpha1" else (0.0, res)
-        done, diverged, sum_e2, max_e, sum_u2 = self._run(self.action_every, alpha1_res, torque_res)
+        done, diverged, sum_e2, max_e, sum_u2 = self._run(self.action_every, alpha1_res, torque_res, a)
         penalty = self.effort_weight * a * a + self.chatter_weight * (a - self._prev_action) ** 2
         if diverged:
             self._diverged = True
@@ -247,7 +241,7 @@ class FJMResidualEnv(gym.Env):
             e_rms = math.sqrt(sum_e2 / done)
             reward = -math.log10(1.0 + e_rms / self.error_floor) - penalty
         self._prev_action = a
-        obs = self._observation()
+        obs = self._obs64.astype(np.float32)
         info = {
             "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[OUT_E1]),
             "torque": float(self._s[1]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 from agents.controller_kernels import controller_act
 from fjm_gym._jit import njit
-from agents.signals import SIG_ACTION
+from agents.signals import SIG_ACTION, SIG_D1, SIG_D2, SIG_U_CMD
 from fjm_gym.step_kernel import OUT_E1, env_step
 
 
@@ -40,3 +42,48 @@ def residual_control_steps(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_
         if abs(e1) > max_e:
             max_e = abs(e1)
     return n, False, sum_e2, max_e, sum_u2
+
+
+@njit
+def _slog(x):
+    return math.copysign(math.log1p(abs(x)), x)
+
+
+@njit
+def residual_observation(meas, ref, s, d_prev, prev_action, obs):
+    """Fill the agent's observation (:data:`fjm_gym.residual_env.OBSERVATION_NAMES`), clipped to ±10,
+    and store the current estimates in ``d_prev`` for the next call."""
+    d1 = s[SIG_D1]
+    d2 = s[SIG_D2]
+    obs[0] = _slog((meas[0] - ref[0]) / 1e-4)
+    obs[1] = _slog((meas[1] - ref[1]) / 1e-3)
+    obs[2] = _slog((meas[0] - meas[2]) / 1e-2)
+    obs[3] = _slog((meas[3] - ref[1]) / 1e-2)
+    obs[4] = ref[0]
+    obs[5] = ref[1]
+    obs[6] = ref[2]
+    obs[7] = math.sin(meas[0])
+    obs[8] = d1 / 10.0
+    obs[9] = d2 / 100.0
+    obs[10] = _slog((d1 - d_prev[0]) / 1e-2)
+    obs[11] = _slog((d2 - d_prev[1]) / 1e-1)
+    obs[12] = _slog(s[SIG_U_CMD])
+    obs[13] = prev_action
+    for i in range(obs.shape[0]):
+        if obs[i] > 10.0:
+            obs[i] = 10.0
+        elif obs[i] < -10.0:
+            obs[i] = -10.0
+    d_prev[0] = d1
+    d_prev[1] = d2
+
+
+@njit
+def residual_agent_step(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub,
+                        noise, noise_std, n, alpha1_residual, torque_residual, out, meas, d_prev, prev_action, obs):
+    """One agent step in one call: :func:`residual_control_steps` then :func:`residual_observation`."""
+    done, diverged, sum_e2, max_e, sum_u2 = residual_control_steps(
+        kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub, noise, noise_std, n,
+        alpha1_residual, torque_residual, out, meas)
+    residual_observation(meas, out[4:9], s, d_prev, prev_action, obs)
+    return done, diverged, sum_e2, max_e, sum_u2

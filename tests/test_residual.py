@@ -39,9 +39,9 @@ def test_zero_action_reproduces_the_base_controller_bit_for_bit(scenario, residu
     # The residual enters as +0.0 and every other operation is the FJM-v0 loop's, in the same
     # order, with the same noise rows: any difference at all is a bug (no tolerance).
     env = FJMResidualEnv(scenario=scenario, residual=residual)
-    states = _rollout(env, seed=5, n=300)  # 3000 control steps, noise blocks crossed twice
+    states = _rollout(env, seed=5, n=600)  # 6000 control steps: the noise table grows twice
     fjm = gym.make("FJM-v0", scenario=scenario)
-    base = simulate(RBCFC(fjm), fjm, seed=5, n_steps=3000)
+    base = simulate(RBCFC(fjm), fjm, seed=5, n_steps=6000)
     np.testing.assert_array_equal(states, base.x[::10])
 
 
