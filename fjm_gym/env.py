@@ -16,31 +16,37 @@ from fjm_gym.references import compile_reference, draw_random_reference, is_rand
 from fjm_gym.scenarios import FJMConfig, make_config
 from fjm_gym.references import evaluate_reference
 from fjm_gym.step_kernel import (
-    EP_BOUND, EP_DIST_SCALE, EP_DT, EP_EFFORT, EP_N_SUB, EP_NOISE_I, EP_NOISE_STD, EP_NOISY, EP_OUT, EP_P, EP_SIZE,
-    EP_U_MAX, EP_W2_IN, EP_X, OUT_D1, OUT_D2, STEP_BAD_ACTION, STEP_DIVERGED, STEP_NEED_NOISE, packed_observe, packed_step,
+    EP_BOUND, EP_DIST_SCALE, EP_DT, EP_EFFORT, EP_HEADER, EP_N_DIST, EP_N_REF, EP_N_SUB, EP_NOISE, EP_NOISE_I,
+    EP_NOISE_STD, EP_NOISY, EP_OUT, EP_P, EP_U_MAX, EP_W2_IN, EP_X, NOISE_BLOCK, OUT_D1, OUT_D2, STEP_BAD_ACTION,
+    STEP_DIVERGED, STEP_NEED_NOISE, episode_size, packed_observe, packed_step,
 )
 
 __all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float"]
 
 #: Observation bounds of ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾``; a reference exceeding them is refused.
 REFERENCE_BOUND = np.array([1e2, 1e3, 1e4, 1e5, 1e6])
-_NOISE_BLOCK = 1024  # noise samples are drawn from the env's RNG this many steps at a time
+_NOISE_BLOCK = NOISE_BLOCK  # noise samples are drawn from the env's RNG this many steps at a time
 _F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)  # action dtypes the compiled step reads directly
 
 
 def action_to_float(action: Any) -> float:
     """Validate one normalised action and return it as a float in [-1, 1] (clipped).
 
-    :raises TypeError: if it cannot be read as a number.
+    :param action: a real number or an array of one real number (shape (1,) or any shape of
+        size 1), e.g. ``action_space.sample()``.
+    :raises TypeError: if it is not a real number (a string, None, a complex number, an object).
     :raises ValueError: if it has more than one element or is NaN or infinite.
     """
-    if action.__class__ is np.ndarray and action.shape == (1,):
+    if action.__class__ is np.ndarray and action.shape == (1,) and action.dtype.kind in "fiu":
         a = float(action[0])
     else:
+        kind = getattr(action, "dtype", np.dtype(object)).kind
+        if action is None or isinstance(action, (str, bytes)) or kind in "USc" or np.iscomplexobj(action):
+            raise TypeError(f"action must be a real number or an array of shape (1,), got {action!r}")
         try:
             arr = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise TypeError(f"action must be a number or an array of shape (1,), got {action!r}") from exc
+            raise TypeError(f"action must be a real number or an array of shape (1,), got {action!r}") from exc
         if arr.size != 1:
             raise ValueError(f"action must have shape (1,) (one normalised torque), got shape {arr.shape}")
         a = float(arr.reshape(()))
@@ -63,7 +69,9 @@ class FJMEnv(gym.Env):
     integrated over each control period ``dt`` (default 1e-4 s, 10 kHz: the paper's gains need it,
     NOTES.md §14) by fixed-step 4th-order Runge–Kutta (``substeps`` per period) with the torque
     held. The model, the integrator and the disturbances are compiled kernels
-    (:mod:`fjm_gym.dynamics`) that the controllers and tests share.
+    (:mod:`fjm_gym.dynamics`) shared with the controllers' compiled loops and the tests; one
+    ``step`` is a single compiled call (:func:`fjm_gym.step_kernel.packed_step`), so
+    :func:`agents.closed_loop.simulate` reproduces a Python ``step`` loop bit for bit.
 
     Physical constants (Section 5): ``M = 0.25 kg``, ``g = 9.8 m/s²``, ``L = 0.45 m``,
     ``K = 5 N·m/rad``, ``I = 0.05 kg·m²``, ``J = 0.0005 kg·m²``.
@@ -71,7 +79,9 @@ class FJMEnv(gym.Env):
     ## Action Space
 
     ``Box(-1, 1, (1,), float32)``: the motor torque ``u = action · u_max`` (N·m). Actions
-    outside [-1, 1] are clipped; NaN or infinite actions raise ``ValueError``. ``u_max`` is
+    outside [-1, 1] are clipped. Any real number or array of one (shape ``(1,)`` or any shape
+    of size 1) is accepted; NaN, infinite or several values raise ``ValueError``, anything that
+    is not a real number (a string, None, a complex number) ``TypeError``. ``u_max`` is
     2e4 N·m by default, large enough that the paper's controllers, which ask for torques of
     order 10³ N·m in the first milliseconds, are never clipped (NOTES.md §15); the
     ``saturation`` scenario sets 5 N·m.
@@ -89,7 +99,9 @@ class FJMEnv(gym.Env):
     | 4–8 | ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾`` | rad, rad/sᵏ | 1e2, 1e3, 1e4, 1e5, 1e6 |
 
     Measurements are the true state plus Gaussian noise of standard deviation ``noise_std``
-    (per state) drawn from the env's seeded RNG, clipped to the bounds.
+    (per state; 0 by default, 0.1 in ``paper-noise``) drawn from the env's seeded RNG, clipped
+    to the bounds. The reference entries are exact. A reference whose derivative bounds exceed
+    those of the table is refused at construction.
 
     ## Rewards
 
@@ -99,31 +111,48 @@ class FJMEnv(gym.Env):
     ## Starting State
 
     ``x(0) = x0 = [0.5, 0, 0, 0]`` (Section 5) plus, per reset, a uniform perturbation of
-    half-width ``x0_spread`` (0 by default). ``reset(options={"x0": [...]})`` sets the initial
-    state of that episode and ``options={"x0_spread": ...}`` randomises it.
+    half-width ``x0_spread`` (0 by default) drawn from the env's RNG.
+    ``reset(options={"x0": [...]})`` sets the initial state of that episode and
+    ``options={"x0_spread": ...}`` (a number or four) its perturbation; other options raise
+    ``ValueError``. Scenarios that randomise draw the true parameters, the disturbance and the
+    reference at every reset, in that order, then ``x(0)``.
 
     ## Episode End
 
-    Terminated when the true state leaves ``state_bound`` or becomes non-finite
-    (``info["diverged"] = True``; the observation and ``info`` then hold the last finite state and
-    the reward is its lower bound). Truncated by the registered time limit: 100 000 steps (10 s)
-    for ``FJM-v0``.
+    Terminated when the true state leaves ``state_bound`` (``|x_i| > state_bound[i]``) or becomes
+    non-finite: that step returns ``terminated=True``, ``info["diverged"] = True``, the reward's
+    lower bound ``−π² − effort_weight``, and an observation and ``info`` of the last finite state
+    (time does not advance). Truncated by the registered time limit: 100 000 steps (10 s) for
+    ``FJM-v0`` (``gym.make(..., max_episode_steps=n)`` changes it).
 
     ## Info
 
-    ``time`` (s), ``state`` (true ``[q, q̇, θ, θ̇]``), ``reference`` (``y_d … y_d⁽⁴⁾``),
-    ``torque`` (N·m applied during the step), ``d1`` and ``d2`` (the true lumped disturbances of
-    eq. (3), rad/s², at the new state), ``diverged``. ``reset`` also returns ``params`` (this
-    episode's true :class:`FJMParams`).
+    ``time`` (s, ``k·dt`` after ``k`` steps), ``state`` (true ``[q, q̇, θ, θ̇]``, a new array),
+    ``reference`` (``y_d … y_d⁽⁴⁾``), ``torque`` (N·m applied during the step, ``action·u_max``
+    after clipping), ``d1`` and ``d2`` (the true lumped disturbances ``w1/I`` and ``w2/I`` or
+    ``w2/J`` of eq. (3), rad/s², at the new state and time), ``diverged``. ``reset`` returns the
+    same keys (torque 0) plus ``params`` (this episode's true :class:`FJMParams`).
 
     ## Arguments
 
-    ``gym.make("FJM-v0", scenario="paper", render_mode=None, **overrides)``: ``scenario`` is one
-    of ``paper`` (Section 5.2, default), ``paper-noise`` (Section 5.1), ``load-mass``,
-    ``saturation``, ``randomized`` (:data:`fjm_gym.scenarios.SCENARIOS`); every field of
-    :class:`fjm_gym.scenarios.FJMConfig` can be overridden by keyword (``dt``, ``substeps``,
-    ``disturbance``, ``d2_reading``, ``reference``, ``noise_std``, ``x0``, ``u_max``, ...).
-    ``render_mode`` is ``"rgb_array"`` or ``"human"``.
+    ``gym.make("FJM-v0", scenario="paper", render_mode=None, **overrides)``. ``scenario``
+    (:data:`fjm_gym.scenarios.SCENARIOS`):
+
+    * ``paper`` (default): Section 5.2, eq. (51) disturbances, printed ``d2 = w2/I``, no noise;
+    * ``paper-noise``: Section 5.1, the same plus noise of standard deviation 0.1 on all states;
+    * ``load-mass``: the true link mass and inertia scaled by one ratio drawn per reset
+      (``load_mass_ratio``), the nominal model the paper's;
+    * ``saturation``: ``u_max = 5`` N·m, a realistic motor;
+    * ``randomized``: true parameters (``param_spread``, ``load_mass_ratio``), a random
+      disturbance family, a random multi-sine reference and ``q(0)``, drawn per reset.
+
+    Every field of :class:`fjm_gym.scenarios.FJMConfig` can be overridden by keyword (``params``,
+    ``nominal_params``, ``disturbance``, ``d2_reading``, ``reference``, ``noise_std``, ``dt``,
+    ``substeps``, ``x0``, ``x0_spread``, ``u_max``, ``effort_weight``, ``load_mass_ratio``,
+    ``param_spread``, ``state_bound``); an unknown keyword, scenario or spec key raises
+    ``ValueError``. ``render_mode`` is ``"rgb_array"`` (400×400×3 uint8 frames: the link red, the
+    reference green, the motor disc with a mark at θ) or ``"human"``; pygame is imported only
+    when rendering.
 
     ## Version History
 
@@ -149,9 +178,10 @@ class FJMEnv(gym.Env):
         self.observation_space = spaces.Box(-high, high, dtype=np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
-        # Everything the compiled step reads or advances, in one vector (see step_kernel.EP_*):
-        # one array argument instead of a dozen is what makes a step cheap.
-        self._ep = np.zeros(EP_SIZE)
+        # Everything the compiled step reads or advances, in one vector (step_kernel.EP_*): one
+        # array argument instead of a dozen is what makes a step cheap. The tables are added by
+        # _configure_episode, which also reallocates it if their sizes change.
+        self._ep = np.zeros(episode_size(0, 0))
         self._ep[EP_DT] = cfg.dt
         self._ep[EP_N_SUB] = cfg.substeps
         self._ep[EP_U_MAX] = cfg.u_max
@@ -161,51 +191,81 @@ class FJMEnv(gym.Env):
         self._noise_std = np.array(cfg.noise_std, dtype=np.float64)
         self._noisy = bool(np.any(self._noise_std > 0))
         self._ep[EP_NOISY] = float(self._noisy)
+        self._ep[EP_NOISE_I] = _NOISE_BLOCK
+        self._x0 = np.array(cfg.x0, dtype=np.float64)
+        self._x0_spread = np.array(cfg.x0_spread, dtype=np.float64)
         self._ep[EP_X] = cfg.x0
-        self._x = self._ep[EP_X]  # views: the kernel advances them in place
-        self._out = self._ep[EP_OUT]
         self._k = 0
         self._action = np.zeros(1)  # holds a validated action that is not a float32/float64 (1,) array
-        self._noise = np.zeros((_NOISE_BLOCK, 4))
-        self._ep[EP_NOISE_I] = _NOISE_BLOCK
         self._renderer = None
         self._configure_episode(None)
 
     # -- episode set-up -----------------------------------------------------------------------
     def _configure_episode(self, rng: np.random.Generator | None) -> None:
-        """Draw this episode's true parameters, disturbance and reference (``rng`` None: none)."""
+        """Draw this episode's true parameters, disturbance and reference (``rng`` None: none).
+
+        What is not randomised is compiled once (``rng`` None, from ``__init__``) and reused: a
+        reset then costs little, which matters when random actions end episodes every few
+        hundred steps.
+        """
         cfg = self.config
-        params = cfg.params
-        if rng is not None and cfg.load_mass_ratio is not None:
-            ratio = rng.uniform(*cfg.load_mass_ratio)
-            params = params.replace(M=params.M * ratio, I=params.I * ratio)
-        if rng is not None and cfg.param_spread > 0:
-            f = rng.uniform(1 - cfg.param_spread, 1 + cfg.param_spread, size=5)
-            params = params.replace(M=params.M * f[0], L=params.L * f[1], K=params.K * f[2], I=params.I * f[3], J=params.J * f[4])
-        self.true_params = params
-        self._p = params.as_array()
-        self._w2_in = w2_inertia(cfg.d2_reading, self._p)
-        self._ep[EP_P] = self._p
-        self._ep[EP_W2_IN] = self._w2_in
+        if rng is None or cfg.load_mass_ratio is not None or cfg.param_spread > 0:
+            params = cfg.params
+            if rng is not None and cfg.load_mass_ratio is not None:
+                ratio = rng.uniform(*cfg.load_mass_ratio)
+                params = params.replace(M=params.M * ratio, I=params.I * ratio)
+            if rng is not None and cfg.param_spread > 0:
+                f = rng.uniform(1 - cfg.param_spread, 1 + cfg.param_spread, size=5)
+                params = params.replace(M=params.M * f[0], L=params.L * f[1], K=params.K * f[2], I=params.I * f[3],
+                                        J=params.J * f[4])
+            self.true_params = params
+            self._p = params.as_array()
+            self._w2_in = w2_inertia(cfg.d2_reading, self._p)
+            self._ep[EP_P] = self._p
+            self._ep[EP_W2_IN] = self._w2_in
 
         dist = cfg.disturbance
-        if is_random_disturbance(dist):
-            dist = draw_random_disturbance(dist, rng if rng is not None else np.random.default_rng(0))
-        self.disturbance_spec = dist
-        self._dist_terms, self._dist_scale = compile_disturbance(dist)
-        self._ep[EP_DIST_SCALE] = self._dist_scale
+        random_dist, random_ref = is_random_disturbance(dist), is_random_reference(cfg.reference)
+        if rng is None or random_dist:
+            if random_dist:
+                dist = draw_random_disturbance(dist, rng if rng is not None else np.random.default_rng(0))
+            self.disturbance_spec = dist
+            self._dist_terms, self._dist_scale = compile_disturbance(dist)
+            self._ep[EP_DIST_SCALE] = self._dist_scale
 
         ref = cfg.reference
-        if is_random_reference(ref):
-            ref = draw_random_reference(ref, rng if rng is not None else np.random.default_rng(0))
-        self.reference_spec = ref
-        self._ref_terms = compile_reference(ref)
-        bound = reference_bound(self._ref_terms)
-        if np.any(bound > REFERENCE_BOUND):
-            raise ValueError(
-                f"reference {ref!r} has derivative bounds {bound.tolist()}, beyond the observation bounds "
-                f"{REFERENCE_BOUND.tolist()}; use smaller amplitudes or frequencies"
-            )
+        if rng is None or random_ref:
+            if random_ref:
+                ref = draw_random_reference(ref, rng if rng is not None else np.random.default_rng(0))
+            self.reference_spec = ref
+            self._ref_terms = compile_reference(ref)
+            bound = reference_bound(self._ref_terms)
+            if np.any(bound > REFERENCE_BOUND):
+                raise ValueError(
+                    f"reference {ref!r} has derivative bounds {bound.tolist()}, beyond the observation bounds "
+                    f"{REFERENCE_BOUND.tolist()}; use smaller amplitudes or frequencies"
+                )
+        if rng is None or random_dist or random_ref:
+            self._pack_tables()
+
+    def _pack_tables(self) -> None:
+        """Store the disturbance and reference tables in ``ep`` (reallocated if their sizes changed)."""
+        n_dist, n_ref = self._dist_terms.shape[0], self._ref_terms.shape[0]
+        size = episode_size(n_dist, n_ref)
+        if self._ep.shape[0] != size:
+            ep = np.zeros(size)
+            ep[:EP_HEADER] = self._ep[:EP_HEADER]
+            self._ep = ep
+        ep = self._ep
+        ep[EP_N_DIST] = n_dist
+        ep[EP_N_REF] = n_ref
+        start = EP_NOISE.stop
+        ep[start:start + 5 * n_dist] = self._dist_terms.ravel()
+        ep[start + 5 * n_dist:size] = self._ref_terms.ravel()
+        # views: the kernel advances the state and refreshes out in place
+        self._x = ep[EP_X]
+        self._out = ep[EP_OUT]
+        self._noise = ep[EP_NOISE].reshape(_NOISE_BLOCK, 4)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -215,11 +275,10 @@ class FJMEnv(gym.Env):
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: ['x0', 'x0_spread']")
         rng = self.np_random
         self._configure_episode(rng)
-        cfg = self.config
-        x0 = np.array(cfg.x0, dtype=np.float64)
+        x0 = self._x0
         if "x0" in options:
             x0 = FJMConfig._vector("options['x0']", options["x0"], nonneg=False, broadcast=False)
-        spread = np.array(cfg.x0_spread)
+        spread = self._x0_spread
         if "x0_spread" in options:
             spread = FJMConfig._vector("options['x0_spread']", options["x0_spread"], nonneg=True)
         x0 = x0 + rng.uniform(-1.0, 1.0, size=4) * spread
@@ -231,7 +290,7 @@ class FJMEnv(gym.Env):
         if self._noisy:
             self._new_noise_block()
         obs = np.empty(9)
-        packed_observe(self._ep, 0, self._dist_terms, self._ref_terms, self._noise, obs)
+        packed_observe(self._ep, 0, obs)
         out = self._out
         info = {
             "time": 0.0, "state": out[0:4].copy(), "reference": out[4:9].copy(), "torque": 0.0,
@@ -243,7 +302,7 @@ class FJMEnv(gym.Env):
 
     # -- stepping ------------------------------------------------------------------------------
     def _new_noise_block(self) -> None:
-        self._noise = self.np_random.standard_normal((_NOISE_BLOCK, 4))
+        self._noise[...] = self.np_random.standard_normal((_NOISE_BLOCK, 4))
         self._ep[EP_NOISE_I] = 0
 
     def step(self, action):
@@ -257,17 +316,13 @@ class FJMEnv(gym.Env):
         obs = np.empty(9)
         state = np.empty(4)
         ref = np.empty(5)
-        status, k, time, reward, torque, d1, d2 = packed_step(
-            self._ep, self._k, act, self._dist_terms, self._ref_terms, self._noise, obs, state, ref
-        )
+        status, k, time, reward, torque, d1, d2 = packed_step(self._ep, self._k, act, obs, state, ref)
         while status >= STEP_NEED_NOISE:
             if status == STEP_BAD_ACTION:
                 action_to_float(action)  # raises the error that names the problem
                 raise ValueError(f"action must be finite, in [-1, 1]; got {action!r}")
             self._new_noise_block()
-            status, k, time, reward, torque, d1, d2 = packed_step(
-                self._ep, self._k, act, self._dist_terms, self._ref_terms, self._noise, obs, state, ref
-            )
+            status, k, time, reward, torque, d1, d2 = packed_step(self._ep, self._k, act, obs, state, ref)
         self._k = k
         if self.render_mode == "human":
             self.render()
@@ -303,7 +358,7 @@ class FJMEnv(gym.Env):
             raise RuntimeError("draw_noise() must be called right after reset()")
         if not self._noisy:
             return np.zeros((n, 4))
-        blocks = [self._noise]
+        blocks = [self._noise.copy()]
         while len(blocks) * _NOISE_BLOCK < n:
             blocks.append(self.np_random.standard_normal((_NOISE_BLOCK, 4)))
         self._ep[EP_NOISE_I] = _NOISE_BLOCK  # the env's own stream has been handed out

@@ -24,7 +24,8 @@ class FJMRenderer:
         self.pygame = pygame
         self.render_mode = render_mode
         self.fps = fps
-        pygame.init()
+        # Only the display is initialised (for "human"): pygame.init() would also open the audio
+        # device, which fails noisily on machines without a sound card. rgb_array needs no init.
         if render_mode == "human":
             pygame.display.init()
             self.screen = pygame.display.set_mode((self.size, self.size))
@@ -65,7 +66,6 @@ class FJMRenderer:
     def close(self) -> None:
         if self.render_mode == "human":
             self.pygame.display.quit()
-        self.pygame.quit()
 
 
 def gym_dependency_error():

@@ -64,7 +64,8 @@ def env_step(x, t, u, u_norm, dt, n_sub, p, w2_in, dist_terms, dist_scale, ref_t
 
 # -- the packed step used by FJMEnv.step ---------------------------------------------------------
 # A call of a compiled function costs about 40 ns per array argument, more than the RK4 step
-# itself, so FJMEnv keeps everything one episode needs in a single float64 vector ``ep``.
+# itself, so FJMEnv keeps everything one episode needs in a single float64 vector ``ep``:
+# a header (below), then the noise block, the disturbance table and the reference table.
 EP_X = slice(0, 4)  # true state [q, q̇, θ, θ̇], advanced in place
 EP_NOISE_I = 4  # row of the noise block the next observation uses
 EP_DT, EP_N_SUB, EP_U_MAX, EP_EFFORT, EP_W2_IN, EP_DIST_SCALE, EP_NOISY = 5, 6, 7, 8, 9, 10, 11
@@ -72,10 +73,31 @@ EP_P = slice(12, 18)  # [M, g, L, K, I, J] of the true plant
 EP_BOUND = slice(18, 22)  # state_bound, also the observation bound of entries 0–3
 EP_NOISE_STD = slice(22, 26)
 EP_OUT = slice(26, 26 + OUT_SIZE)  # the ``out`` buffer of env_step at the current state
-EP_SIZE = 26 + OUT_SIZE
+EP_N_DIST = 26 + OUT_SIZE  # rows of the disturbance table
+EP_N_REF = EP_N_DIST + 1  # rows of the reference table
+EP_HEADER = EP_N_REF + 1
+NOISE_BLOCK = 1024  # rows of standard-normal noise drawn from the env's RNG at a time
+EP_NOISE = slice(EP_HEADER, EP_HEADER + 4 * NOISE_BLOCK)
 
 #: Status codes returned by :func:`packed_step`.
 STEP_OK, STEP_DIVERGED, STEP_NEED_NOISE, STEP_BAD_ACTION = 0, 1, 2, 3
+
+
+def episode_size(n_dist: int, n_ref: int) -> int:
+    """Length of ``ep`` for a disturbance table of ``n_dist`` rows and a reference table of ``n_ref``."""
+    return EP_HEADER + 4 * NOISE_BLOCK + 5 * n_dist + 4 * n_ref
+
+
+@njit
+def episode_tables(ep):
+    """Views of the noise block ``(NOISE_BLOCK, 4)``, the disturbance table ``(n, 5)`` and the
+    reference table ``(m, 4)`` stored in ``ep``."""
+    n_dist = int(ep[EP_N_DIST])
+    n_ref = int(ep[EP_N_REF])
+    a = EP_HEADER
+    b = a + 4 * NOISE_BLOCK
+    c = b + 5 * n_dist
+    return ep[a:b].reshape((NOISE_BLOCK, 4)), ep[b:c].reshape((n_dist, 5)), ep[c:c + 4 * n_ref].reshape((n_ref, 4))
 
 
 @njit
@@ -96,8 +118,12 @@ def measure(out, noise, i, noisy, noise_std, bound, obs):
 
 
 @njit
-def packed_observe(ep, k, dist_terms, ref_terms, noise, obs):
-    """Fill ``ep``'s ``out`` at step ``k``'s time and write the (noisy) observation into ``obs``."""
+def packed_observe(ep, k, obs):
+    """Fill ``ep``'s ``out`` at step ``k``'s time and write the (noisy) observation into ``obs``.
+
+    The caller makes sure a noise row is left (``ep[EP_NOISE_I] < NOISE_BLOCK``) when noise is on.
+    """
+    noise, dist_terms, ref_terms = episode_tables(ep)
     out = ep[EP_OUT]
     observe(k * ep[EP_DT], ep[EP_X], ep[EP_P], ep[EP_W2_IN], dist_terms, ep[EP_DIST_SCALE], ref_terms, out)
     i = int(ep[EP_NOISE_I])
@@ -108,7 +134,7 @@ def packed_observe(ep, k, dist_terms, ref_terms, noise, obs):
 
 
 @njit
-def packed_step(ep, k, action, dist_terms, ref_terms, noise, obs, state, ref):
+def packed_step(ep, k, action, obs, state, ref):
     """One ``FJMEnv.step`` from step index ``k``: validate and clip ``action[0]``, run
     :func:`env_step`, and write the observation, the true state and the reference.
 
@@ -117,7 +143,7 @@ def packed_step(ep, k, action, dist_terms, ref_terms, noise, obs, state, ref):
     """
     noisy = ep[EP_NOISY] != 0.0
     i = int(ep[EP_NOISE_I])
-    if noisy and i >= noise.shape[0]:
+    if noisy and i >= NOISE_BLOCK:
         return STEP_NEED_NOISE, k, 0.0, 0.0, 0.0, 0.0, 0.0
     a = np.float64(action[0])
     if not math.isfinite(a):
@@ -126,6 +152,7 @@ def packed_step(ep, k, action, dist_terms, ref_terms, noise, obs, state, ref):
         a = -1.0
     elif a > 1.0:
         a = 1.0
+    noise, dist_terms, ref_terms = episode_tables(ep)
     u = a * ep[EP_U_MAX]
     dt = ep[EP_DT]
     out = ep[EP_OUT]
