@@ -38,6 +38,8 @@ class Args:
     episode_seconds: float = 2.0  # length of a training episode (s)
     start: str = "snapshot"  # episode start: snapshot (random time of a base-only run) or zero
     n_envs: int = 2  # parallel training envs (DummyVecEnv)
+    chatter_weight: float = 3.0  # reward penalty on (a - a_prev)^2 (FJMResidual-v0's default)
+    effort_weight: float = 0.01  # reward penalty on a^2 (FJMResidual-v0's default)
     learning_rate: float = 3e-4  # optimiser step size
     learning_starts: int = 2_000  # SAC/TD3: random-free warm-up steps before the first gradient step
     gamma: float = 0.99  # discount per agent step (0.99: a horizon of ~0.1 s at 1 kHz)
@@ -89,7 +91,8 @@ def make_env(args: Args, seed: int):
     def thunk():
         env = gym.make(
             "FJMResidual-v0", scenario=args.scenario, base=args.base, residual=args.residual,
-            action_every=args.action_every, start=args.start,
+            action_every=args.action_every, start=args.start, chatter_weight=args.chatter_weight,
+            effort_weight=args.effort_weight,
             max_episode_steps=int(round(args.episode_seconds / (1e-4 * args.action_every))),
         )
         env.reset(seed=seed)

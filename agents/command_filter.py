@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit_inline
 
 __all__ = ["command_filter_matrices", "command_filter_step"]
 
@@ -31,7 +31,7 @@ def command_filter_matrices(omega_n: float, zeta: float, dt: float) -> np.ndarra
     return np.array([e[0, 0], e[0, 1], e[1, 0], e[1, 1], e[0, 2], e[1, 2]])
 
 
-@njit
+@njit_inline
 def command_filter_step(z, zd, alpha, m):
     """One control period of the filter with input ``alpha`` held; returns ``(z, z_d)``."""
     return m[0] * z + m[1] * zd + m[4] * alpha, m[2] * z + m[3] * zd + m[5] * alpha

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit_inline
 
 __all__ = ["compensation_matrices", "compensation_step"]
 
@@ -39,7 +39,7 @@ def compensation_matrices(rates, coupling: float, dt: float) -> np.ndarray:
     return np.concatenate([e[:4, :4].ravel(), e[:4, 4:].ravel()])
 
 
-@njit
+@njit_inline
 def compensation_step(xi, f1, f2, f3, m):
     """Advance ``xi`` (4,) in place over one period with filter errors ``f_i = z_i − α_i`` held."""
     x0, x1, x2, x3 = xi[0], xi[1], xi[2], xi[3]

@@ -6,9 +6,9 @@ import numpy as np
 
 from agents.afcfc import afcfc_act
 from agents.cbc import cbc_act
-from agents.rbcfc import rbcfc_act
+from agents.rbcfc import rbcfc_act, rbcfc_act_sin
 from agents.signals import SIG_ACTION, apply_torque
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit, njit_inline
 
 RBCFC_ID, CBC_ID, AFCFC_ID, NONE_ID = 0, 1, 2, 3
 KIND_IDS = {"rbcfc": RBCFC_ID, "cbc": CBC_ID, "afcfc": AFCFC_ID, "none": NONE_ID}
@@ -27,6 +27,16 @@ def controller_act(kind, s, c, x, r, alpha1_residual, torque_residual, u_max):
     if kind == AFCFC_ID:
         return afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
     return apply_torque(s, 0.0, torque_residual, u_max)
+
+
+@njit_inline
+def controller_act_sin(kind, s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max):
+    """:func:`controller_act` with ``sin x[0]`` given (used by the RBCFC; the others compute
+    what they need themselves). Same result as :func:`controller_act` when ``sin_x1`` is
+    ``math.sin(x[0])``."""
+    if kind == RBCFC_ID:
+        return rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max)
+    return controller_act(kind, s, c, x, r, alpha1_residual, torque_residual, u_max)
 
 
 @njit

@@ -27,9 +27,11 @@ from agents.signals import (
     SIG_A1, SIG_A2, SIG_A3, SIG_D1, SIG_D2, SIG_E1, SIG_E2, SIG_E3, SIG_E4, SIG_V1, SIG_V2, SIG_V3,
     SIG_V4, SIG_XI1, SIG_Z1, ST_FRESH, ST_P1, ST_P2, ST_XI, ST_Z, apply_torque,
 )
-from fjm_gym._jit import njit
+from fjm_gym._jit import inlined, njit, njit_inline
 
-__all__ = ["RBCFC", "rbcfc_act", "scf_output_step"]
+__all__ = ["RBCFC", "rbcfc_act", "rbcfc_act_sin", "scf_output_step"]
+
+_apply_torque = inlined(apply_torque)
 
 # Layout of the RBCFC constants vector ``c``.
 C_K1, C_K2, C_K3, C_K4, C_B1, C_B2 = range(6)
@@ -37,12 +39,14 @@ C_M, C_G, C_L, C_K, C_I, C_J = range(6, 12)
 C_DECAY1, C_DECAY2, C_SCF_INIT = 12, 13, 14
 C_SCF = 15  # 6 entries: command filter ZOH matrices
 C_COMP = C_SCF + 6  # 28 entries: compensation ZOH matrices
-C_SIZE = C_COMP + 28
+# Nominal-model constants the laws use at every step, computed once (the same operations).
+C_MGL, C_K_OVER_I, C_MGL_OVER_I, C_K_OVER_J = range(C_COMP + 28, C_COMP + 32)
+C_SIZE = C_COMP + 32
 
 SCF_INITS = ("zero", "lemma1")
 
 
-@njit
+@njit_inline
 def scf_output_step(s, fresh, init_lemma1, i, alpha):
     """Read filter ``i``'s outputs ``(z_i, z_id)`` for the signals; start it at α if Lemma 1."""
     k = ST_Z + 2 * i
@@ -54,7 +58,7 @@ def scf_output_step(s, fresh, init_lemma1, i, alpha):
     return s[k], s[k + 1]
 
 
-@njit
+@njit_inline
 def advance_filters_and_compensation(s, c_scf, c_comp, a1, a2, a3):
     """Advance the three command filters and the compensation system over one period."""
     z1, z1d = command_filter_step(s[ST_Z], s[ST_Z + 1], a1, c_scf)
@@ -69,12 +73,18 @@ def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     """One control step of eq. (38): compute the torque from measurement ``x`` and reference
     ``r = [y_d, ẏ_d, …]``, then advance the observers, filters and compensation over the period
     with ``x`` and the applied torque held. Returns the applied torque (N·m)."""
+    return rbcfc_act_sin(s, c, x, math.sin(x[0]), r, alpha1_residual, torque_residual, u_max)
+
+
+@njit_inline
+def rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max):
+    """:func:`rbcfc_act` with ``sin x[0]`` given: a noise-free closed loop shares it with the
+    plant's first RK4 stage, which needs the same value."""
     fresh = s[ST_FRESH] == 1.0
     s[ST_FRESH] = 0.0
     lemma1 = c[C_SCF_INIT] == 1.0
     K, I, J = c[C_K], c[C_I], c[C_J]
-    mgl = c[C_M] * c[C_G] * c[C_L]
-    sin_x1 = math.sin(x[0])
+    mgl = c[C_MGL]
     d1h = reso_estimate(s[ST_P1], c[C_B1], x[1])
     d2h = reso_estimate(s[ST_P2], c[C_B2], x[3])
     xi1, xi2, xi3, xi4 = s[ST_XI], s[ST_XI + 1], s[ST_XI + 2], s[ST_XI + 3]
@@ -94,7 +104,7 @@ def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     e4 = x[3] - z3
     v4 = e4 - xi4
     u_cmd = -c[C_K4] * e4 - K * (x[0] - x[2]) + J * z3d - v3 - J * d2h
-    u = apply_torque(s, u_cmd, torque_residual, u_max)
+    u = _apply_torque(s, u_cmd, torque_residual, u_max)
 
     s[SIG_D1], s[SIG_D2] = d1h, d2h
     s[SIG_A1], s[SIG_A2], s[SIG_A3] = a1, a2, a3
@@ -104,8 +114,8 @@ def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
         s[SIG_XI1 + i] = s[ST_XI + i]
 
     # Model-assisted RESOs (8)-(9): known parts x3 + g1(x) and u/J + g2(x), nominal model.
-    g1 = -x[2] - K / I * (x[0] - x[2]) - mgl / I * sin_x1
-    g2 = K / J * (x[0] - x[2])
+    g1 = -x[2] - c[C_K_OVER_I] * (x[0] - x[2]) - c[C_MGL_OVER_I] * sin_x1
+    g2 = c[C_K_OVER_J] * (x[0] - x[2])
     s[ST_P1] = reso_step(s[ST_P1], c[C_B1], c[C_DECAY1], x[1], x[2] + g1)
     s[ST_P2] = reso_step(s[ST_P2], c[C_B2], c[C_DECAY2], x[3], u / J + g2)
     advance_filters_and_compensation(s, c[C_SCF:C_SCF + 6], c[C_COMP:C_COMP + 28], a1, a2, a3)
@@ -149,6 +159,8 @@ class RBCFC(ReferencePolicy):
         c[C_K1:C_K4 + 1] = k1, k2, k3, k4
         c[C_B1], c[C_B2] = beta1, beta2
         c[C_M:C_J + 1] = p.as_array()
+        mgl = p.M * p.g * p.L
+        c[C_MGL], c[C_K_OVER_I], c[C_MGL_OVER_I], c[C_K_OVER_J] = mgl, p.K / p.I, mgl / p.I, p.K / p.J
         c[C_DECAY1], c[C_DECAY2] = reso_decay(beta1, self.dt), reso_decay(beta2, self.dt)
         c[C_SCF_INIT] = 1.0 if scf_init == "lemma1" else 0.0
         c[C_SCF:C_SCF + 6] = command_filter_matrices(omega_n, zeta, self.dt)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit_inline
 
 __all__ = ["reso_decay", "reso_estimate", "reso_step"]
 
@@ -31,13 +31,13 @@ def reso_decay(beta: float, dt: float) -> float:
     return math.exp(-beta * dt)
 
 
-@njit
+@njit_inline
 def reso_estimate(p, beta, v):
     """``d̂ = p + β v``."""
     return p + beta * v
 
 
-@njit
+@njit_inline
 def reso_step(p, beta, decay, v, f):
     """``p`` after one control period with the measured velocity ``v`` and known part ``f`` held."""
     return decay * p + (1.0 - decay) * (-beta * v - f)

@@ -8,3 +8,18 @@ import numba
 #: the controllers, the batch simulator and the tests. ``error_model="numpy"`` keeps IEEE
 #: semantics (1/0 → inf) so a diverging run is caught by the finiteness check, not an exception.
 njit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+#: For the small kernels called inside hot loops (an RK4 stage, a disturbance term loop, a
+#: controller's building blocks): inlined at numba-IR level into every caller, because a numba
+#: call that is not inlined passes its results through memory and a status code, which costs
+#: more than these kernels' arithmetic. Same numbers as a call: no fast-math, same operations.
+njit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+
+#: For loops over independent copies (the vector env): ``prange`` runs them on all cores.
+njit_parallel = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+
+
+def inlined(kernel):
+    """``kernel`` (an :data:`njit` dispatcher) compiled from its own Python source for inlining
+    into the caller: the same implementation, without the cost of a call in a hot loop."""
+    return njit_inline(kernel.py_func)

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit, njit_inline
 
 __all__ = [
     "DISTURBANCE_PRESETS",
@@ -42,6 +42,7 @@ __all__ = [
     "is_random_disturbance",
     "evaluate_disturbance",
     "disturbance_time_part",
+    "disturbance_time_sums",
     "disturbance_state_part",
 ]
 
@@ -212,12 +213,20 @@ def draw_random_disturbance(spec: Mapping, rng: np.random.Generator) -> dict[str
     return out
 
 
-@njit
+@njit_inline
 def disturbance_time_part(t, terms, scale):
     """The terms of ``(w1, w2)`` that depend on time only (constant, sinusoids, steps).
 
     Split from the state part so an RK4 step evaluates them once per distinct stage time.
     """
+    w1, w2 = disturbance_time_sums(t, terms)
+    return w1 * scale, w2 * scale
+
+
+@njit_inline
+def disturbance_time_sums(t, terms):
+    """:func:`disturbance_time_part` before the scale: a loop sharing these values across
+    episodes that differ only in the scale multiplies by it exactly as that function does."""
     w1 = 0.0
     w2 = 0.0
     for i in range(terms.shape[0]):
@@ -234,10 +243,10 @@ def disturbance_time_part(t, terms, scale):
             w1 += w
         else:
             w2 += w
-    return w1 * scale, w2 * scale
+    return w1, w2
 
 
-@njit
+@njit_inline
 def disturbance_state_part(qd, thd, terms, scale):
     """The terms of ``(w1, w2)`` that depend on the velocities ``q̇`` (w1) and ``θ̇`` (w2)."""
     w1 = 0.0

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit_inline
 from fjm_gym.disturbances import _check_keys, _number
 
 __all__ = [
@@ -151,7 +151,7 @@ def reference_bound(terms: np.ndarray) -> np.ndarray:
     return bound
 
 
-@njit
+@njit_inline
 def evaluate_reference(t, terms, out):
     """Write ``[y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾]`` at time ``t`` into ``out[0:5]``."""
     for k in range(5):

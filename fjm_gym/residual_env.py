@@ -101,7 +101,7 @@ class FJMResidualEnv(gym.Env):
     def __init__(self, env: gym.Env | None = None, *, scenario: str = "paper", base: str = "rbcfc",
                  residual: str = "alpha1", action_every: int = 10, residual_scale: float | None = None,
                  start: str = "zero", start_time_max: float = 8.0, error_floor: float = 1e-6,
-                 effort_weight: float = 0.01, chatter_weight: float = 0.1, base_kwargs: dict | None = None,
+                 effort_weight: float = 0.01, chatter_weight: float = 3.0, base_kwargs: dict | None = None,
                  render_mode: str | None = None, **env_kwargs: Any) -> None:
         if env is None:
             env = FJMEnv(scenario, render_mode=render_mode, **env_kwargs)

@@ -1,0 +1,442 @@
+"""Batch simulator: many closed-loop episodes (controller × configuration × seed) in compiled code.
+
+Each episode runs in one call of the compiled kernel :func:`run_episode`, which computes the
+tracking metrics online (no 100 000-row recording) and, when asked, records a decimated
+trajectory. The step is the FJM-v0 step, made of the same kernels as ``env.step`` and the
+reference policies (:mod:`fjm_gym.dynamics`, :mod:`fjm_gym.step_kernel`,
+:mod:`agents.controller_kernels`), with two kinds of sharing that do not change a bit:
+
+* the time-only terms of every step (the disturbance's time part at the RK4 stage times and
+  the reference at the step's end) are computed once per distinct (disturbance, reference,
+  ``dt``) by :func:`fjm_gym.dynamics.step_time_terms` — with the same arguments the env's step
+  uses — and read by every episode that has them (a sweep over load mass, stiffness, noise,
+  disturbance scale, controllers and seeds shares one table);
+* without measurement noise, the RBCFC's ``sin x1`` and the plant's first-stage ``sin q`` are
+  the same number and are computed once.
+
+So the trajectories are bit for bit those of ``env.step(policy.predict(obs))``
+(``tests/test_compiled.py``); the metrics equal :func:`agents.metrics.tracking_metrics` of
+those trajectories to rounding of the mean (a running sum here, numpy's pairwise sum there).
+
+Parallelism: a thread pool over episodes. The kernel releases the GIL (``nogil``), so the
+threads run on all cores; the per-episode set-up (an FJMEnv reset, which draws the episode's
+randomisation and noise from the env's own RNG exactly as ``env.reset`` does) stays in Python
+and takes a small fraction of an episode's time. Threads share the time-only tables and need no
+pickling or per-process JIT loading, which a process pool would.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agents import POLICIES, make_policy
+from agents.controller_kernels import KIND_IDS, RBCFC_ID, controller_act_sin
+from agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
+from fjm_gym._jit import inlined, njit
+from fjm_gym._views import borrow, borrow_matrix, borrow_row, borrow_span
+from fjm_gym.disturbances import disturbance_state_part
+from fjm_gym.dynamics import (
+    fill_time_terms, lumped_disturbances, lumped_from_parts, plant_step_from_terms, time_terms_width,
+)
+from fjm_gym.env import FJMEnv
+from fjm_gym.references import evaluate_reference
+from fjm_gym.step_kernel import OUT_SIZE, is_diverged, measure
+
+__all__ = ["Episode", "BatchResult", "run_batch", "episode_grid", "run_episode", "METRICS", "default_workers"]
+
+# The env's own kernels, inlined into the episode loop.
+_is_diverged, _measure = inlined(is_diverged), inlined(measure)
+
+#: The per-episode metrics, in the order of the kernel's ``metrics`` vector.
+METRICS = ("t_s", "mse", "steady_max", "rms_steady", "rms_after", "max_abs_u", "diverged", "steps")
+M_TS, M_MSE, M_STEADY, M_RMS_STEADY, M_RMS_AFTER, M_MAX_U, M_DIVERGED, M_STEPS = range(len(METRICS))
+
+
+@njit
+def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, dt, n_sub, noise, noisy, noise_std,
+                terms, ref0, n_steps, mse_lo, mse_hi, steady_start, settle_fraction,
+                rec_every, rec_x, rec_yd, rec_d, rec_u, metrics):
+    """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
+
+    :param kind: controller id (:data:`agents.controller_kernels.KIND_IDS`); ``s`` its state,
+        ``c`` its constants, ``u_max`` the env's torque of action 1.
+    :param noise: standardised noise rows (row ``k`` for the measurement at step ``k``), used
+        when ``noisy``; ``noise_std`` per state.
+    :param terms: ``(n_steps, time_terms_width(n_sub))`` time-only terms (:func:`fill_time_terms`);
+        ``ref0`` the reference at t = 0.
+    :param mse_lo, mse_hi, steady_start, settle_fraction: :class:`agents.metrics.MetricDefinitions`.
+    :param rec_every: record every ``rec_every``-th time point into ``rec_*`` (0: none); row j
+        is time ``j·rec_every·dt``: state, y_d, (d1, d2), and the torque applied from then.
+    :param metrics: output, :data:`METRICS` (NaN where a window was not reached).
+    Every array must be C-contiguous (they are read through borrowed views).
+    Returns the number of steps completed (< ``n_steps`` when the plant left its bounds, or
+    when a controller output that is not finite made the state non-finite; the env would
+    refuse such an action with a ValueError).
+    """
+    j_ref = 6 * n_sub + 2
+    out = np.zeros(OUT_SIZE)  # the env's observation buffer: true state then reference
+    meas = np.empty(9)
+    # Borrowed views (fjm_gym._views) of everything the step passes to inlined kernels: the
+    # same numbers, without counting references in the loop.
+    s, c, x, p, bound, noise_std = borrow(s), borrow(c), borrow(x), borrow(p), borrow(bound), borrow(noise_std)
+    dist_terms = borrow_matrix(dist_terms)
+    meas_x, meas_r = borrow_span(meas, 0, 4), borrow_span(meas, 4, 5)
+    for i in range(5):
+        out[4 + i] = ref0[i]
+    band = settle_fraction * abs(x[0] - ref0[0])
+    t_s = math.nan
+    mse_sum = 0.0
+    mse_n = 0
+    steady_max = math.nan
+    steady_sum = 0.0
+    steady_n = 0
+    after_sum = 0.0
+    after_n = 0
+    max_u = 0.0
+    done = n_steps
+    for k in range(n_steps + 1):
+        # -- the metrics at t_k (e1 exactly as the env's observe computes it)
+        t = k * dt
+        e1 = x[0] - out[4]
+        ae1 = abs(e1)
+        if math.isnan(t_s) and ae1 <= band:
+            t_s = t
+        if t >= mse_lo and t <= mse_hi:
+            mse_sum += e1 * e1
+            mse_n += 1
+        if t > mse_hi:
+            after_sum += e1 * e1
+            after_n += 1
+        if t >= steady_start:
+            if not (ae1 <= steady_max):
+                steady_max = ae1
+            steady_sum += e1 * e1
+            steady_n += 1
+        if k == n_steps:
+            break
+        # -- measurement and control
+        for i in range(4):
+            out[i] = x[i]
+        if noisy:
+            _measure(out, noise, k, True, noise_std, bound, meas)
+        else:
+            for i in range(9):
+                meas[i] = out[i]
+        sin_q = math.sin(x[0])
+        if not noisy:
+            sin_m = sin_q
+        elif kind == RBCFC_ID:
+            sin_m = math.sin(meas[0])
+        else:
+            sin_m = 0.0  # not read by the other controllers
+        u = controller_act_sin(kind, s, c, meas_x, sin_m, meas_r, 0.0, 0.0, u_max)
+        b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
+        if rec_every > 0 and k % rec_every == 0:
+            r = k // rec_every
+            for i in range(4):
+                rec_x[r, i] = x[i]
+            rec_yd[r] = out[4]
+            if k == 0:
+                d1, d2 = lumped_disturbances(0.0, x, p, w2_in, dist_terms, dist_scale)
+            else:
+                prev = borrow_row(terms, k - 1)
+                d1, d2 = lumped_from_parts(prev[6 * n_sub] * dist_scale, prev[6 * n_sub + 1] * dist_scale,
+                                           b1, b2, p, w2_in)
+            rec_d[r, 0] = d1
+            rec_d[r, 1] = d2
+            rec_u[r] = u
+        # -- the plant over the control period
+        row = borrow_row(terms, k)
+        x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+        plant_step_from_terms(x, u, dt, n_sub, p, w2_in, dist_terms, dist_scale, row, sin_q, b1, b2)
+        if _is_diverged(x, bound):
+            x[0], x[1], x[2], x[3] = x0, x1, x2, x3  # as env_step: the last finite state stays
+            done = k
+            if rec_every > 0 and k % rec_every == 0:
+                rec_u[k // rec_every] = math.nan  # this step's torque was not followed by a state
+            break
+        au = abs(u)
+        if au > max_u:
+            max_u = au
+        for i in range(5):
+            out[4 + i] = row[j_ref + i]
+    if rec_every > 0 and done == n_steps and n_steps % rec_every == 0:
+        r = n_steps // rec_every
+        for i in range(4):
+            rec_x[r, i] = x[i]
+        rec_yd[r] = out[4]
+        b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
+        last = borrow_row(terms, n_steps - 1)
+        rec_d[r, 0], rec_d[r, 1] = lumped_from_parts(last[6 * n_sub] * dist_scale,
+                                                     last[6 * n_sub + 1] * dist_scale, b1, b2, p, w2_in)
+    metrics[M_TS] = t_s
+    metrics[M_MSE] = mse_sum / mse_n if mse_n > 0 else math.nan
+    metrics[M_STEADY] = steady_max
+    metrics[M_RMS_STEADY] = math.sqrt(steady_sum / steady_n) if steady_n > 0 else math.nan
+    metrics[M_RMS_AFTER] = math.sqrt(after_sum / after_n) if after_n > 0 else math.nan
+    metrics[M_MAX_U] = max_u
+    metrics[M_DIVERGED] = 1.0 if done < n_steps else 0.0
+    metrics[M_STEPS] = done
+    return done
+
+
+# -- the Python side: episodes, set-up, the thread pool ------------------------------------------
+
+@dataclass(frozen=True)
+class Episode:
+    """One closed-loop episode of the batch simulator.
+
+    :param controller: ``"rbcfc"``, ``"cbc"`` or ``"afcfc"`` (:data:`agents.POLICIES`).
+    :param seed: the env's reset seed (None: a random one, not reproducible).
+    :param scenario: FJM-v0 scenario (:data:`fjm_gym.scenarios.SCENARIOS`).
+    :param config: keyword overrides of the scenario, as for ``gym.make("FJM-v0", ...)``.
+    :param controller_kwargs: keyword arguments of the controller (its gains and options).
+    :param labels: free-form values carried to :meth:`BatchResult.rows` (e.g. sweep parameters).
+    """
+
+    controller: str = "rbcfc"
+    seed: int | None = 0
+    scenario: str = "paper"
+    config: Mapping[str, Any] = field(default_factory=dict)
+    controller_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    labels: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.controller not in POLICIES:
+            raise ValueError(f"controller must be one of {sorted(POLICIES)}, got {self.controller!r}")
+        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer))):
+            raise TypeError(f"seed must be an int or None, got {self.seed!r}")
+        for name in ("config", "controller_kwargs", "labels"):
+            if not isinstance(getattr(self, name), Mapping):
+                raise TypeError(f"{name} must be a dict, got {type(getattr(self, name)).__name__}")
+
+
+@dataclass
+class BatchResult:
+    """What :func:`run_batch` returns.
+
+    :param episodes: the episodes, in the order given.
+    :param metrics: one array per name of :data:`METRICS`, one entry per episode
+        (``diverged`` bool, ``steps`` int; the others float, NaN where a window was not reached).
+    :param trajectories: per episode, when ``record_every`` > 0: ``t`` (s), ``x`` ``(m, 4)``,
+        ``y_d``, ``d`` ``(m, 2)`` (true d1, d2) at every ``record_every``-th step, and ``u``, the
+        torque applied from that time on (NaN at the end). Rows after a divergence are NaN.
+    :param wall_time: seconds.
+    """
+
+    episodes: list[Episode]
+    metrics: dict[str, np.ndarray]
+    trajectories: list[dict[str, np.ndarray]] | None
+    wall_time: float
+
+    @property
+    def steps(self) -> int:
+        """Closed-loop steps simulated."""
+        return int(self.metrics["steps"].sum())
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One dict per episode: controller, seed, scenario, the labels, then the metrics."""
+        out = []
+        for i, ep in enumerate(self.episodes):
+            row: dict[str, Any] = {"controller": ep.controller, "seed": ep.seed, "scenario": ep.scenario, **ep.labels}
+            row.update({name: self.metrics[name][i].item() for name in METRICS})
+            out.append(row)
+        return out
+
+
+def _freeze(value: Any) -> Any:
+    """A hashable stand-in for a configuration value (dicts, lists and arrays become tuples)."""
+    if isinstance(value, Mapping):
+        return tuple(sorted((k, _freeze(v)) for k, v in value.items()))
+    if isinstance(value, (list, tuple)):
+        return tuple(_freeze(v) for v in value)
+    if isinstance(value, np.ndarray):
+        return tuple(value.ravel().tolist()) + (value.shape,)
+    return value
+
+
+class _TimeTermsCache:
+    """The time-only tables (:func:`fill_time_terms`) by (disturbance, reference, dt, substeps,
+    n_steps), shared by the worker threads; the least recently used go beyond ``max_bytes``."""
+
+    def __init__(self, max_bytes: int = 256 * 2**20) -> None:
+        self.max_bytes = max_bytes
+        self._tables: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._pending: dict[tuple, threading.Event] = {}
+        self._lock = threading.Lock()
+
+    def get(self, dist_terms: np.ndarray, ref_terms: np.ndarray, dt: float, n_sub: int, n_steps: int) -> np.ndarray:
+        key = (dist_terms.tobytes(), dist_terms.shape, ref_terms.tobytes(), ref_terms.shape, dt, n_sub, n_steps)
+        while True:
+            with self._lock:
+                if key in self._tables:
+                    self._tables.move_to_end(key)
+                    return self._tables[key]
+                event = self._pending.get(key)
+                if event is None:
+                    event = self._pending[key] = threading.Event()
+                    break
+            event.wait()  # another thread is computing this table
+        try:
+            table = np.empty((n_steps, time_terms_width(n_sub)))
+            fill_time_terms(dt, n_sub, dist_terms, ref_terms, table)  # releases the GIL
+            with self._lock:
+                self._tables[key] = table
+                total = sum(t.nbytes for t in self._tables.values())
+                while total > self.max_bytes and len(self._tables) > 1:
+                    _, old = self._tables.popitem(last=False)
+                    total -= old.nbytes
+        finally:
+            with self._lock:
+                self._pending.pop(key).set()
+        return table
+
+
+_TIME_TERMS = _TimeTermsCache()
+_LOCAL = threading.local()  # per worker thread: its configurator envs by configuration
+_NO_NOISE = np.zeros((1, 4))
+
+
+_POLICIES: dict[tuple, Any] = {}
+_POLICIES_LOCK = threading.Lock()
+
+
+def _setup(ep: Episode) -> tuple[FJMEnv, Any]:
+    """This thread's FJMEnv for the episode's configuration, and the controller for it (shared
+    by all threads and configurations with the same nominal model, ``dt`` and ``u_max``: its
+    constants are all it holds, and they are read-only)."""
+    if not hasattr(_LOCAL, "envs"):
+        _LOCAL.envs = {}
+    env_key = (ep.scenario, _freeze(ep.config))
+    env = _LOCAL.envs.get(env_key)
+    if env is None:
+        if len(_LOCAL.envs) > 64:  # a random sample makes every configuration new
+            _LOCAL.envs.clear()
+        env = _LOCAL.envs[env_key] = FJMEnv(ep.scenario, **ep.config)
+    policy_key = (ep.controller, _freeze(ep.controller_kwargs), env.nominal_params, env.dt, env.u_max)
+    with _POLICIES_LOCK:
+        policy = _POLICIES.get(policy_key)
+    if policy is None:
+        policy = make_policy(ep.controller, env, **ep.controller_kwargs)
+        with _POLICIES_LOCK:
+            policy = _POLICIES.setdefault(policy_key, policy)
+    return env, policy
+
+
+def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefinitions):
+    env, policy = _setup(ep)
+    env.reset(seed=ep.seed)
+    ki = env.kernel_inputs()
+    noisy = bool(np.any(ki["noise_std"] > 0))
+    noise = env.draw_noise(n_steps + 1) if noisy else _NO_NOISE
+    terms = _TIME_TERMS.get(ki["dist_terms"], ki["ref_terms"], ki["dt"], ki["substeps"], n_steps)
+    ref0 = np.empty(5)
+    evaluate_reference(0.0, ki["ref_terms"], ref0)
+    m = n_steps // record_every + 1 if record_every else 1
+    rec_x = np.full((m, 4), np.nan)
+    rec_yd = np.full(m, np.nan)
+    rec_d = np.full((m, 2), np.nan)
+    rec_u = np.full(m, np.nan)
+    metrics = np.empty(len(METRICS))
+    c = np.ascontiguousarray
+    run_episode(KIND_IDS[policy.kind], policy.new_state(1)[0], c(policy.constants), policy.u_max, c(ki["x"]),
+                c(ki["p"]), ki["w2_in"], c(ki["dist_terms"]), ki["dist_scale"], c(ki["bound"]), ki["dt"],
+                ki["substeps"], c(noise), noisy, c(ki["noise_std"]), terms, ref0, n_steps, defs.mse_window[0],
+                defs.mse_window[1], defs.steady_start,
+                defs.settle_fraction, record_every, rec_x, rec_yd, rec_d, rec_u, metrics)
+    trajectory = None
+    if record_every:
+        trajectory = {"t": (np.arange(m) * record_every) * ki["dt"], "x": rec_x, "y_d": rec_yd, "d": rec_d, "u": rec_u}
+    return metrics, trajectory
+
+
+def default_workers() -> int:
+    """The number of cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_every: int = 0,
+              workers: int | None = None, progress: bool | Callable[[int], None] = False,
+              definitions: MetricDefinitions = PAPER_DEFINITIONS) -> BatchResult:
+    """Simulate ``episodes`` in compiled code, in parallel over ``workers`` threads.
+
+    :param episodes: :class:`Episode` objects (see :func:`episode_grid`).
+    :param n_steps: control steps per episode (100 000 = 10 s at 10 kHz).
+    :param record_every: record a trajectory point every this many steps (0: metrics only).
+    :param workers: threads (default: all cores of this process); 1 runs in the calling thread.
+    :param progress: True for a tqdm bar, or a function called with 1 after each episode.
+    :param definitions: the metric windows (:class:`agents.metrics.MetricDefinitions`).
+    """
+    episodes = list(episodes)
+    for ep in episodes:
+        if not isinstance(ep, Episode):
+            raise TypeError(f"episodes must be Episode objects, got {type(ep).__name__}")
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+    if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)) or record_every < 0:
+        raise ValueError(f"record_every must be an integer >= 0, got {record_every!r}")
+    workers = default_workers() if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be None or an integer >= 1, got {workers!r}")
+    n_steps, record_every = int(n_steps), int(record_every)
+    bar = None
+    if progress is True:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(episodes), unit="episode")
+        tick: Callable[[int], None] | None = bar.update
+    else:
+        tick = progress if callable(progress) else None
+    results: list[Any] = [None] * len(episodes)
+    start = time.perf_counter()
+    try:
+        if workers == 1 or len(episodes) <= 1:
+            for i, ep in enumerate(episodes):
+                results[i] = _simulate(ep, n_steps, record_every, definitions)
+                if tick:
+                    tick(1)
+        else:
+            with ThreadPoolExecutor(max_workers=min(workers, len(episodes))) as pool:
+                futures = {pool.submit(_simulate, ep, n_steps, record_every, definitions): i
+                           for i, ep in enumerate(episodes)}
+                for future in as_completed(futures):
+                    results[futures[future]] = future.result()
+                    if tick:
+                        tick(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - start
+    table = np.array([r[0] for r in results]).reshape(len(episodes), len(METRICS))
+    metrics = {name: table[:, j] for j, name in enumerate(METRICS)}
+    metrics["diverged"] = metrics["diverged"] != 0.0
+    metrics["steps"] = metrics["steps"].astype(np.int64)
+    trajectories = [r[1] for r in results] if record_every else None
+    return BatchResult(episodes=episodes, metrics=metrics, trajectories=trajectories, wall_time=wall)
+
+
+def episode_grid(controllers: Sequence[str] = ("rbcfc",), seeds: Sequence[int | None] = (0,),
+                 configs: Sequence[Mapping[str, Any]] = ({},), scenario: str = "paper") -> list[Episode]:
+    """Every configuration × controller × seed, as :class:`Episode` objects (labelled with the
+    configuration's index, ``labels={"config": j}``).
+
+    :param controllers: controller names.
+    :param seeds: reset seeds.
+    :param configs: FJM-v0 keyword overrides of ``scenario``, one dict per configuration.
+    :param scenario: the FJM-v0 scenario they override.
+    """
+    return [Episode(controller=c, seed=s, scenario=scenario, config=dict(cfg), labels={"config": j})
+            for j, cfg in enumerate(configs) for c in controllers for s in seeds]

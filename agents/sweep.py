@@ -1,0 +1,326 @@
+"""Robustness sweep: tracking metrics over a grid (or a random sample) of plant and disturbance
+parameters × controllers × seeds, by the batch simulator (:mod:`agents.batch`).
+
+    fjm-sweep --load-mass 0.5,0.75,1,1.5,2 --controllers rbcfc,cbc,afcfc --seeds 4 --out runs/sweep
+    python -m agents.sweep --sample 200 --load-mass 0.5:2 --stiffness 0.8:1.2 --noise 0:0.1 --out runs/mc
+
+Parameters (each a comma-separated list of values, or ``low:high`` for a uniform range when
+``--sample N`` draws N random points instead of the grid):
+
+* ``--load-mass``: ratio of the true link mass M and inertia I to the paper's (a heavier or
+  lighter load of the same shape, the paper's stated future work);
+* ``--stiffness``: ratio of the true joint stiffness K to the paper's;
+* ``--dist-scale``: multiplies both disturbances (the spec's ``scale``);
+* ``--dist-freq``: frequency (Hz) of the disturbance's sinusoids (eq. (51): 1 Hz);
+* ``--noise``: standard deviation of the measurement noise on the four states.
+
+The controllers keep the nominal (paper's) model: only the true plant changes. Episodes run on
+all local cores (threads over the compiled kernel), or as Ray tasks on an existing cluster with
+``--ray-address`` (``pip install "fjm-gym[ray]"``; every node needs fjm-gym installed).
+
+Writes into ``--out``: ``sweep.csv`` (one row per episode: the parameters, controller, seed and
+the metrics of :data:`agents.batch.METRICS`), ``steady_max_vs_<parameter>.png`` and
+``mse_vs_<parameter>.png`` for each swept parameter (the load-mass one always).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PARAMETERS", "parse_values", "sweep_points", "build_episodes", "run_sweep", "write_csv", "plot_sweep",
+           "main"]
+
+#: Swept parameter -> (command-line option, value when not swept).
+PARAMETERS: dict[str, tuple[str, float]] = {
+    "load_mass_ratio": ("--load-mass", 1.0),
+    "stiffness_ratio": ("--stiffness", 1.0),
+    "disturbance_scale": ("--dist-scale", 1.0),
+    "disturbance_frequency": ("--dist-freq", 1.0),
+    "noise_std": ("--noise", 0.0),
+}
+BASE_SCENARIOS = ("paper", "paper-noise", "saturation")  # those without per-reset randomisation
+CONTROLLERS = ("rbcfc", "cbc", "afcfc")
+
+
+def parse_values(text: str, name: str) -> list[float] | tuple[float, float]:
+    """``"a,b,c"`` -> ``[a, b, c]``; ``"lo:hi"`` -> ``(lo, hi)`` (a range, for ``--sample``)."""
+    try:
+        if ":" in text:
+            lo, hi = (float(v) for v in text.split(":"))
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ValueError
+            return (lo, hi)
+        values = [float(v) for v in text.split(",") if v.strip()]
+        if not values or not all(math.isfinite(v) for v in values):
+            raise ValueError
+        return values
+    except ValueError:
+        raise ValueError(f"{name} must be a comma-separated list of numbers or 'low:high', got {text!r}") from None
+
+
+def sweep_points(values: dict[str, list[float] | tuple[float, float]], sample: int = 0,
+                 seed: int = 0) -> list[dict[str, float]]:
+    """The parameter points: the full grid of the lists, or ``sample`` random points (a range is
+    drawn uniformly, a list uniformly among its values).
+
+    :param values: parameter name (:data:`PARAMETERS`) -> list of values or ``(low, high)``.
+    :param sample: 0 for the grid, else the number of random points.
+    :param seed: seed of the random points.
+    """
+    names = list(PARAMETERS)
+    unknown = set(values) - set(names)
+    if unknown:
+        raise ValueError(f"unknown sweep parameter(s) {sorted(unknown)}; allowed: {names}")
+    full = {n: values.get(n, [PARAMETERS[n][1]]) for n in names}
+    if sample:
+        rng = np.random.default_rng(seed)
+        points = []
+        for _ in range(sample):
+            point = {}
+            for n in names:
+                v = full[n]
+                point[n] = float(rng.uniform(*v)) if isinstance(v, tuple) else float(v[rng.integers(len(v))])
+            points.append(point)
+        return points
+    ranges = [n for n in names if isinstance(full[n], tuple)]
+    if ranges:
+        raise ValueError(f"ranges 'low:high' need --sample N; give lists for {ranges}")
+    grids = np.meshgrid(*[np.asarray(full[n], dtype=float) for n in names], indexing="ij")
+    return [dict(zip(names, (float(g.flat[i]) for g in grids))) for i in range(grids[0].size)]
+
+
+def _check_point(point: dict[str, float]) -> None:
+    for name in ("load_mass_ratio", "stiffness_ratio"):
+        if not point[name] > 0:
+            raise ValueError(f"{PARAMETERS[name][0]} values must be > 0, got {point[name]}")
+    if point["disturbance_frequency"] < 0 or point["noise_std"] < 0:
+        raise ValueError(f"{PARAMETERS['disturbance_frequency'][0]} and {PARAMETERS['noise_std'][0]} must be >= 0")
+
+
+def build_episodes(points: Sequence[dict[str, float]], controllers: Sequence[str], seeds: Sequence[int],
+                   scenario: str = "paper", swept: Sequence[str] = ()) -> list:
+    """One :class:`agents.batch.Episode` per point × controller × seed.
+
+    A parameter not in ``swept`` keeps the scenario's value (its noise, its disturbance).
+    """
+    from agents.batch import Episode
+    from fjm_gym.disturbances import DISTURBANCE_PRESETS
+    from fjm_gym.scenarios import make_config
+
+    if scenario not in BASE_SCENARIOS:
+        raise ValueError(f"scenario must be one of {BASE_SCENARIOS} (no per-reset randomisation), got {scenario!r}")
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ValueError(f"controllers must be among {CONTROLLERS}, got {c!r}")
+    base = make_config(scenario)
+    dist = base.disturbance
+    dist = dict(DISTURBANCE_PRESETS[dist]) if isinstance(dist, str) else dict(dist)
+    episodes = []
+    for point in points:
+        _check_point(point)
+        p = base.params
+        config: dict[str, Any] = {
+            "params": p.replace(M=p.M * point["load_mass_ratio"], I=p.I * point["load_mass_ratio"],
+                                K=p.K * point["stiffness_ratio"]),
+            "nominal_params": base.nominal,
+        }
+        spec = {"w1": [dict(t) for t in dist.get("w1", [])], "w2": [dict(t) for t in dist.get("w2", [])],
+                "scale": dist.get("scale", 1.0) * point["disturbance_scale"]}
+        if "disturbance_frequency" in swept:
+            for term in spec["w1"] + spec["w2"]:
+                if term["kind"] in ("sine", "cosine"):
+                    term["frequency"] = point["disturbance_frequency"]
+        config["disturbance"] = spec
+        if "noise_std" in swept:
+            config["noise_std"] = point["noise_std"]
+        labels = dict(point)
+        if "noise_std" not in swept:
+            labels["noise_std"] = float(max(base.noise_std))
+        for controller in controllers:
+            for seed in seeds:
+                episodes.append(Episode(controller=controller, seed=int(seed), scenario=scenario, config=config,
+                                        labels=labels))
+    return episodes
+
+
+def _run_chunk(episodes: list, n_steps: int) -> dict[str, np.ndarray]:
+    """A Ray task: a chunk of episodes on one core of its node."""
+    from agents.batch import run_batch
+
+    return run_batch(episodes, n_steps, workers=1).metrics
+
+
+def _run_on_ray(episodes: list, n_steps: int, address: str, chunk: int, bar: Any) -> dict[str, np.ndarray]:
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit("--ray-address needs Ray, which is not installed: pip install 'fjm-gym[ray]'") from None
+    ray.init(address=address, ignore_reinit_error=True)
+    task = ray.remote(num_cpus=1)(_run_chunk)
+    chunks = [episodes[i:i + chunk] for i in range(0, len(episodes), chunk)]
+    refs = [task.remote(c, n_steps) for c in chunks]
+    size = {ref: len(c) for ref, c in zip(refs, chunks)}
+    results = {}
+    pending = list(refs)
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        for ref in done:
+            results[ref] = ray.get(ref)
+            bar.update(size[ref])
+    parts = [results[ref] for ref in refs]
+    return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+
+
+def run_sweep(episodes: list, n_steps: int, workers: int | None = None, ray_address: str | None = None,
+              chunk: int = 50) -> tuple[list[dict[str, Any]], float]:
+    """Run the episodes with a progress bar; returns one row per episode and the wall time (s)."""
+    from tqdm.auto import tqdm
+
+    from agents.batch import BatchResult, run_batch
+
+    start = time.perf_counter()
+    with tqdm(total=len(episodes), unit="episode", desc="sweep") as bar:
+        if ray_address:
+            metrics = _run_on_ray(episodes, n_steps, ray_address, chunk, bar)
+            result = BatchResult(episodes=episodes, metrics=metrics, trajectories=None, wall_time=0.0)
+        else:
+            result = run_batch(episodes, n_steps, workers=workers, progress=bar.update)
+    wall = time.perf_counter() - start
+    rows = []
+    for i, row in enumerate(result.rows()):
+        rows.append({"episode": i, **row})
+    return rows, wall
+
+
+CSV_COLUMNS = ("episode", "controller", "seed", *PARAMETERS, "t_s", "mse", "steady_max", "rms_steady", "rms_after",
+               "max_abs_u", "diverged", "steps")
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    """``sweep.csv``: the columns :data:`CSV_COLUMNS`, one row per episode."""
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (int(v) if isinstance(v, (bool, np.bool_)) else v) for k, v in row.items()})
+
+
+def plot_sweep(rows: list[dict[str, Any]], parameter: str, metric: str, path: Path, grid: bool) -> None:
+    """``metric`` against ``parameter`` for each controller: the median over the other parameters
+    and the seeds with its min–max band (a grid), or every episode (a random sample). Diverged
+    episodes have no metric: they are counted in the legend and marked × along the top edge."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    label = {"steady_max": "steady max |e1| (rad), t ≥ 5 s", "mse": "e1 MSE 0.4–2.4 s (rad²)"}[metric]
+    fig, ax = plt.subplots(figsize=(7.4, 4.2))
+    for controller in dict.fromkeys(r["controller"] for r in rows):
+        mine = [r for r in rows if r["controller"] == controller]
+        ok = [r for r in mine if not r["diverged"] and np.isfinite(r[metric])]
+        diverged = [r[parameter] for r in mine if r["diverged"]]
+        name = controller.upper() + (f" ({len(diverged)} diverged)" if diverged else "")
+        color = None
+        if ok:
+            xs = np.array([r[parameter] for r in ok])
+            ys = np.array([r[metric] for r in ok])
+            if grid:
+                ux = np.unique(xs)
+                med = np.array([np.median(ys[xs == u]) for u in ux])
+                line, = ax.plot(ux, med, "o-", label=name)
+                lo = np.array([ys[xs == u].min() for u in ux])
+                hi = np.array([ys[xs == u].max() for u in ux])
+                ax.fill_between(ux, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+            else:
+                line, = ax.plot(xs, ys, ".", alpha=0.6, label=name)
+            color = line.get_color()
+        else:
+            color = ax.plot([], [], "o-", label=name)[0].get_color()
+        if diverged:
+            ax.plot(diverged, np.full(len(diverged), 0.97), "x", color=color, transform=ax.get_xaxis_transform(),
+                    clip_on=False)
+    ax.set_yscale("log")
+    ax.set_xlabel(parameter.replace("_", " "))
+    ax.set_ylabel(label)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="fjm-sweep", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    for name, (option, default) in PARAMETERS.items():
+        parser.add_argument(option, dest=name, default=None,
+                            help=f"values of {name.replace('_', ' ')}: a list 'a,b,…' or a range 'lo:hi' "
+                                 f"(with --sample); default {default:g}")
+    parser.add_argument("--controllers", default="rbcfc,cbc,afcfc", help="comma-separated: rbcfc, cbc, afcfc")
+    parser.add_argument("--seeds", type=int, default=1, help="seeds 0 … N−1 per point and controller (default 1)")
+    parser.add_argument("--sample", type=int, default=0, help="N random points instead of the grid")
+    parser.add_argument("--sample-seed", type=int, default=0, help="seed of the random points")
+    parser.add_argument("--duration", type=float, default=10.0, help="seconds per episode (default 10)")
+    parser.add_argument("--scenario", default="paper", choices=BASE_SCENARIOS, help="the FJM-v0 scenario swept around")
+    parser.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
+    parser.add_argument("--workers", type=int, default=None, help="local threads (default: all cores)")
+    parser.add_argument("--ray-address", default=None, help="address of an existing Ray cluster ('auto', 'ray://…')")
+    parser.add_argument("--ray-chunk", type=int, default=50, help="episodes per Ray task (default 50)")
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parse_args(argv)
+    try:
+        values = {n: parse_values(getattr(args, n), PARAMETERS[n][0])
+                  for n in PARAMETERS if getattr(args, n) is not None}
+        if args.seeds < 1 or args.sample < 0 or args.ray_chunk < 1:
+            raise ValueError("--seeds and --ray-chunk must be >= 1 and --sample >= 0")
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            raise ValueError(f"--duration must be > 0 s, got {args.duration}")
+        if args.workers is not None and args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+        points = sweep_points(values, args.sample, args.sample_seed)
+        swept = [n for n in PARAMETERS if n in values]
+        episodes = build_episodes(points, controllers, range(args.seeds), args.scenario, swept)
+    except ValueError as exc:
+        print(f"fjm-sweep: error: {exc}", file=sys.stderr)
+        return 2
+    from fjm_gym.scenarios import make_config
+
+    dt = make_config(args.scenario).dt
+    n_steps = max(1, int(round(args.duration / dt)))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"fjm-sweep: {len(points)} points × {len(controllers)} controllers × {args.seeds} seeds = "
+          f"{len(episodes)} episodes of {n_steps} steps ({n_steps * dt:g} s)")
+    rows, wall = run_sweep(episodes, n_steps, args.workers, args.ray_address, args.ray_chunk)
+    write_csv(rows, out / "sweep.csv")
+    plotted = [n for n in PARAMETERS if n in values and len({r[n] for r in rows}) > 1] or ["load_mass_ratio"]
+    for parameter in plotted:
+        for metric in ("steady_max", "mse"):
+            plot_sweep(rows, parameter, metric, out / f"{metric}_vs_{parameter}.png", grid=not args.sample)
+    steps = sum(r["steps"] for r in rows)
+    print(f"fjm-sweep: {len(rows)} episodes, {steps:.3g} steps in {wall:.1f} s ({steps / wall / 1e6:.2f} M steps/s); "
+          f"{sum(bool(r['diverged']) for r in rows)} diverged; wrote {out / 'sweep.csv'} and {len(plotted) * 2} plots")
+    for controller in controllers:
+        mine = [r["steady_max"] for r in rows if r["controller"] == controller and np.isfinite(r["steady_max"])]
+        if mine:
+            print(f"  {controller:6s} steady max |e1| (t >= 5 s): median {np.median(mine):.3g} rad, "
+                  f"worst {np.max(mine):.3g} rad over {len(mine)} episodes")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""Speed of the compiled closed-loop core (issue 5): batch simulator, vector env, and a 10 s
+RBCFC episode beside scipy's ``solve_ivp``.
+
+Prints medians over ``--repeats``:
+
+1. closed-loop steps per second of the batch simulator (plant + controller) on one core
+   (``workers=1``: one thread), per controller, and for RBCFC on all cores;
+2. the vector env (``gym.make_vec("FJM-v0", vectorization_mode="vector_entry_point")``) with
+   zero actions, plant only, at 1, 64 and 1024 envs on one core, and at 1024 on all cores
+   (``parallel=True``); also 1024 envs with uniform random actions (copies diverge and are
+   reset every few dozen steps, by Python);
+3. the wall time of one 10 s RBCFC episode of the paper scenario (100 000 steps, the whole
+   trajectory recorded) beside ``scipy.integrate.solve_ivp`` (LSODA, ``rtol=1e-6``, scipy's
+   default ``atol``) of the same closed loop with the controller in continuous time — the same
+   equations (38), (4), (8)–(9), (16) as ODEs, the plant by :func:`fjm_gym.dynamics.derivative`
+   — sampled at the same 10 kHz, their ratio, and the largest difference of the two e1
+   trajectories.
+
+    python benchmarks/bench_core.py            # ~2 minutes on a quiet 2-core machine
+    python benchmarks/bench_core.py --quick    # fewer repeats, one solve_ivp run
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from scipy.integrate import solve_ivp
+
+import fjm_gym  # noqa: F401  (registers FJM-v0)
+from agents import RBCFC
+from agents import batch
+from agents.batch import Episode, default_workers, episode_grid, run_batch, run_episode
+from agents.controller_kernels import KIND_IDS
+from agents.metrics import PAPER_DEFINITIONS
+from fjm_gym.dynamics import derivative, fill_time_terms, time_terms_width
+from fjm_gym.env import FJMEnv
+from fjm_gym.references import evaluate_reference
+
+
+@dataclass
+class Args:
+    repeats: int = 7
+    """timed repeats of each figure (the median is printed)"""
+    ivp_repeats: int = 3
+    """timed repeats of solve_ivp (seconds each)"""
+    quick: bool = False
+    """3 repeats and one solve_ivp run"""
+
+
+def parse_args() -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=Args.repeats)
+    parser.add_argument("--ivp-repeats", type=int, default=Args.ivp_repeats)
+    parser.add_argument("--quick", action="store_true")
+    a = parser.parse_args()
+    args = Args(a.repeats, a.ivp_repeats, a.quick)
+    if args.quick:
+        args.repeats, args.ivp_repeats = 3, 1
+    return args
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+# -- 1. batch simulator -----------------------------------------------------------------------------
+def bench_batch(args: Args) -> None:
+    n = 100_000
+    run_batch(episode_grid(("rbcfc", "cbc", "afcfc")), n_steps=1000, workers=1)  # compile / load
+    print("1. batch simulator, 10 s episodes of the paper scenario (plant + controller):")
+    for controller in ("rbcfc", "cbc", "afcfc"):
+        episodes = [Episode(controller, seed) for seed in range(4)]
+        t = median_time(lambda: run_batch(episodes, n_steps=n, workers=1), args.repeats)
+        print(f"   {controller:5s} one core : {len(episodes) * n / t / 1e6:6.2f} M steps/s "
+              f"({t / len(episodes) * 1e3:.1f} ms per episode, set-up included)")
+    print(f"   rbcfc kernel alone: {n / median_time(kernel_alone(n), args.repeats) / 1e6:6.2f} M steps/s "
+          f"(one run_episode call, its inputs ready)")
+    workers = default_workers()
+    episodes = [Episode("rbcfc", seed) for seed in range(8 * workers)]
+    t = median_time(lambda: run_batch(episodes, n_steps=n, workers=workers), args.repeats)
+    print(f"   rbcfc {workers} cores: {len(episodes) * n / t / 1e6:6.2f} M steps/s ({len(episodes)} episodes)")
+
+
+def kernel_alone(n: int):
+    """A function running one 10 s RBCFC episode through :func:`agents.batch.run_episode`, with
+    the env reset, the controller built and the time-only table filled beforehand."""
+    env = FJMEnv()
+    env.reset(seed=0)
+    policy = RBCFC(env)
+    k = env.kernel_inputs()
+    table = np.empty((n, time_terms_width(k["substeps"])))
+    fill_time_terms(k["dt"], k["substeps"], k["dist_terms"], k["ref_terms"], table)
+    ref0 = np.empty(5)
+    evaluate_reference(0.0, k["ref_terms"], ref0)
+    none2, none1, metrics = np.zeros((1, 4)), np.zeros(1), np.empty(len(batch.METRICS))
+    defs = PAPER_DEFINITIONS
+
+    def run():
+        run_episode(KIND_IDS["rbcfc"], policy.new_state(1)[0], policy.constants, policy.u_max, k["x"].copy(), k["p"],
+                    k["w2_in"], k["dist_terms"], k["dist_scale"], k["bound"], k["dt"], k["substeps"], none2, False,
+                    k["noise_std"], table, ref0, n, defs.mse_window[0], defs.mse_window[1], defs.steady_start,
+                    defs.settle_fraction, 0, none2, none1, none2, none1, metrics)
+
+    run()
+    return run
+
+
+# -- 2. vector env ------------------------------------------------------------------------------------
+def bench_vector(args: Args) -> None:
+    print("2. vector env, plant only (steps = env copies × vector steps):")
+    rng = np.random.default_rng(0)
+    for n_envs, parallel, random_actions in ((1, False, False), (64, False, False), (1024, False, False),
+                                             (1024, True, False), (1024, False, True)):
+        env = gym.make_vec("FJM-v0", num_envs=n_envs, vectorization_mode="vector_entry_point", parallel=parallel)
+        env.reset(seed=0)
+        calls = max(100, 1_000_000 // n_envs // 2)
+        if random_actions:
+            actions = [rng.uniform(-1, 1, (n_envs, 1)).astype(np.float32) for _ in range(calls)]
+        else:
+            actions = [np.zeros((n_envs, 1), dtype=np.float32)] * calls
+        for a in actions[:20]:
+            env.step(a)
+
+        def run():
+            for a in actions:
+                env.step(a)
+
+        t = median_time(run, args.repeats)
+        cores = "all cores" if parallel else "one core"
+        label = f"{n_envs:5d} envs, {cores}, {'random' if random_actions else 'zero'} actions"
+        print(f"   {label:42s}: {n_envs * calls / t / 1e6:6.2f} M steps/s ({t / calls * 1e6:.1f} µs per step)")
+        env.close()
+
+
+# -- 3. one episode beside solve_ivp ---------------------------------------------------------------
+def continuous_rbcfc_rhs(env, policy: RBCFC):
+    """dy/dt of the RBCFC closed loop in continuous time: y = [x (4), p1, p2 (RESO (8)-(9)),
+    z1, z1d, z2, z2d, z3, z3d (SCF (4)), ξ1..ξ4 (compensation (16))], the same laws as
+    :func:`agents.rbcfc.rbcfc_act` without sampling (the torque never reaches u_max here)."""
+    k = env.unwrapped.kernel_inputs()
+    g = policy.gains
+    k1, k2, k3, k4, wn, zeta, b1, b2 = (g[n] for n in ("k1", "k2", "k3", "k4", "omega_n", "zeta", "beta1", "beta2"))
+    nom = policy.nominal
+    K, I, J, mgl = nom.K, nom.I, nom.J, nom.M * nom.g * nom.L
+    c4 = k4 if g["xi4_rate"] == "printed" else k4 / J
+    p, w2_in, dist_terms, dist_scale, ref_terms = k["p"], k["w2_in"], k["dist_terms"], k["dist_scale"], k["ref_terms"]
+    r = np.empty(5)
+    xdot = np.empty(4)
+    dy = np.empty(16)
+
+    def rhs(t, y):
+        x = y[0:4]
+        p1, p2, z1, z1d, z2, z2d, z3, z3d, xi1, xi2, xi3, xi4 = y[4:16]
+        evaluate_reference(t, ref_terms, r)
+        sin_x1 = math.sin(x[0])
+        d1h, d2h = p1 + b1 * x[1], p2 + b2 * x[3]
+        e1 = x[0] - r[0]
+        v1 = e1 - xi1
+        a1 = -k1 * e1 + r[1]
+        e2 = x[1] - z1
+        v2 = e2 - xi2
+        a2 = (-k2 * e2 + K * x[0] + mgl * sin_x1 + I * z1d - v1 - I * d1h) / K
+        e3 = x[2] - z2
+        v3 = e3 - xi3
+        a3 = -k3 * e3 + z2d - K * v2
+        e4 = x[3] - z3
+        u = -k4 * e4 - K * (x[0] - x[2]) + J * z3d - v3 - J * d2h
+        derivative(t, x, u, p, w2_in, dist_terms, dist_scale, xdot)
+        dy[0:4] = xdot
+        g1 = -x[2] - K / I * (x[0] - x[2]) - mgl / I * sin_x1
+        g2 = K / J * (x[0] - x[2])
+        dy[4] = -b1 * p1 - b1 * b1 * x[1] - b1 * (x[2] + g1)
+        dy[5] = -b2 * p2 - b2 * b2 * x[3] - b2 * (u / J + g2)
+        for i, (z, zd, a) in enumerate(((z1, z1d, a1), (z2, z2d, a2), (z3, z3d, a3))):
+            dy[6 + 2 * i] = zd
+            dy[7 + 2 * i] = -2.0 * zeta * wn * zd - wn * wn * (z - a)
+        dy[12] = -k1 * xi1 + xi2 + (z1 - a1)
+        dy[13] = -(k2 / I) * xi2 + (K / I) * (xi3 + z2 - a2)
+        dy[14] = -k3 * xi3 + xi4 + (z3 - a3)
+        dy[15] = -c4 * xi4
+        return dy
+
+    y0 = np.zeros(16)
+    y0[0:4] = k["x"]
+    return rhs, y0
+
+
+def bench_solve_ivp(args: Args) -> None:
+    n, dt = 100_000, 1e-4
+    episode = [Episode("rbcfc", 0)]
+    run_batch(episode, n_steps=1000, record_every=1, workers=1)
+    ours = median_time(lambda: run_batch(episode, n_steps=n, record_every=1, workers=1), args.repeats)
+
+    def cold():  # the first episode of a disturbance and reference: their time-only table is built too
+        batch._TIME_TERMS = batch._TimeTermsCache()
+        run_batch(episode, n_steps=n, record_every=1, workers=1)
+
+    ours_cold = median_time(cold, args.repeats)
+    traj = run_batch(episode, n_steps=n, record_every=1, workers=1).trajectories[0]
+    e1_ours = traj["x"][:, 0] - traj["y_d"]
+
+    env = gym.make("FJM-v0")
+    env.reset(seed=0)
+    rhs, y0 = continuous_rbcfc_rhs(env, RBCFC(env))
+    t_eval = np.arange(n + 1) * dt
+    sols = []
+
+    def run():
+        sols.append(solve_ivp(rhs, (0.0, n * dt), y0, method="LSODA", rtol=1e-6, t_eval=t_eval))
+
+    theirs = median_time(run, args.ivp_repeats)
+    sol = sols[-1]
+    ref = np.empty(5)
+    yd = np.empty(len(sol.t))
+    for i, t in enumerate(sol.t):
+        evaluate_reference(t, env.unwrapped.kernel_inputs()["ref_terms"], ref)
+        yd[i] = ref[0]
+    e1_ivp = sol.y[0] - yd
+    diff = np.abs(e1_ivp - e1_ours[:len(e1_ivp)])
+    worst = int(np.argmax(diff))
+    late = diff[sol.t >= 2.4].max()
+    print("3. one 10 s RBCFC episode (paper scenario, trajectory recorded at 10 kHz):")
+    print(f"   ours, batch simulator, one core : {ours * 1e3:8.1f} ms (time-only table shared, as in any batch)")
+    print(f"   ours, cold                      : {ours_cold * 1e3:8.1f} ms (that table built for this episode alone)")
+    print(f"   solve_ivp LSODA rtol=1e-6       : {theirs * 1e3:8.1f} ms ({sol.nfev} RHS evaluations, {sol.message})")
+    print(f"   ratio                           : {theirs / ours:8.0f} × ({theirs / ours_cold:.0f} × cold)")
+    print(f"   max |Δe1|                        : {diff.max():.3e} rad at t = {sol.t[worst]:.4f} s "
+          f"(|e1| there {abs(e1_ours[worst]):.3e}); from 2.4 s on: {late:.3e} rad")
+
+
+def main() -> None:
+    args = parse_args()
+    start = time.perf_counter()
+    bench_batch(args)
+    bench_vector(args)
+    bench_solve_ivp(args)
+    print(f"(total {time.perf_counter() - start:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Borrowed array views for hot compiled loops.
+
+A view made by slicing (``a[i]``, ``a[2:6]``) holds a reference to its parent array, and numba
+counts references with atomic operations — also every time an array is passed to an inlined
+kernel. In a loop whose body is a few hundred nanoseconds of arithmetic, those operations cost
+as much as the arithmetic. The views made here (``numba.carray`` on the parent's memory) carry no
+reference: they are only valid while the parent array is alive, which in a kernel that received
+the parent as an argument is always the case. They hold exactly the parent's numbers.
+"""
+
+from __future__ import annotations
+
+from numba import carray, types
+from numba.extending import intrinsic
+
+from fjm_gym._jit import njit_inline
+
+__all__ = ["borrow", "borrow_matrix", "borrow_row", "borrow_block", "borrow_span"]
+
+
+@intrinsic
+def _f64_pointer(typingctx, address):
+    """An integer address as a ``float64*``."""
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+    return types.CPointer(types.float64)(address), codegen
+
+
+@njit_inline
+def borrow(a):
+    """All of a C-contiguous 1-D float64 array."""
+    return carray(_f64_pointer(a.ctypes.data), (a.shape[0],))
+
+
+@njit_inline
+def borrow_span(a, start, n):
+    """``a[start:start + n]`` of a C-contiguous 1-D float64 array."""
+    return carray(_f64_pointer(a.ctypes.data + 8 * start), (n,))
+
+
+@njit_inline
+def borrow_matrix(a):
+    """All of a C-contiguous 2-D float64 array."""
+    return carray(_f64_pointer(a.ctypes.data), (a.shape[0], a.shape[1]))
+
+
+@njit_inline
+def borrow_row(a, i):
+    """``a[i]`` of a C-contiguous 2-D float64 array."""
+    return carray(_f64_pointer(a.ctypes.data + 8 * i * a.shape[1]), (a.shape[1],))
+
+
+@njit_inline
+def borrow_block(a, i, n):
+    """``a[i, :n]`` of a C-contiguous 3-D float64 array."""
+    return carray(_f64_pointer(a.ctypes.data + 8 * i * a.shape[1] * a.shape[2]), (n, a.shape[2]))

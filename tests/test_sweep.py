@@ -1,0 +1,121 @@
+"""The sweep command: its episodes, its CSV and plots, its errors, and the Ray path's glue."""
+
+from __future__ import annotations
+
+import csv
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from agents.sweep import CSV_COLUMNS, build_episodes, main, parse_values, sweep_points
+from fjm_gym.params import PAPER_PARAMS
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        return reader.fieldnames, list(reader)
+
+
+def test_grid_sweep_writes_csv_and_plots(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    code = main(["--load-mass", "0.9,1.2", "--dist-scale", "0.5,1", "--controllers", "rbcfc,cbc", "--seeds", "2",
+                 "--duration", "0.5", "--out", str(out)])
+    assert code == 0
+    columns, rows = read_csv(out / "sweep.csv")
+    assert tuple(columns) == CSV_COLUMNS
+    assert len(rows) == 2 * 2 * 2 * 2  # load mass × scale × controllers × seeds
+    assert {r["load_mass_ratio"] for r in rows} == {"0.9", "1.2"}
+    assert {r["disturbance_scale"] for r in rows} == {"0.5", "1.0"}
+    assert {r["controller"] for r in rows} == {"rbcfc", "cbc"} and {r["seed"] for r in rows} == {"0", "1"}
+    assert all(r["steps"] == "5000" and r["diverged"] == "0" for r in rows)
+    assert all(np.isfinite(float(r["mse"])) for r in rows)  # 0.5 s reaches into the MSE window
+    assert all(r["steady_max"] == "nan" for r in rows)  # but not the steady stage (from 5 s)
+    for name in ("steady_max_vs_load_mass_ratio.png", "mse_vs_load_mass_ratio.png",
+                 "steady_max_vs_disturbance_scale.png", "mse_vs_disturbance_scale.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert "16 episodes" in capsys.readouterr().out
+
+
+def test_random_sample(tmp_path):
+    out = tmp_path / "mc"
+    assert main(["--sample", "5", "--stiffness", "0.9:1.1", "--noise", "0,0.05", "--controllers", "afcfc",
+                 "--duration", "0.05", "--out", str(out)]) == 0
+    _, rows = read_csv(out / "sweep.csv")
+    assert len(rows) == 5
+    k = np.array([float(r["stiffness_ratio"]) for r in rows])
+    assert np.all((k >= 0.9) & (k <= 1.1)) and len(set(k)) == 5
+    assert {r["noise_std"] for r in rows} <= {"0.0", "0.05"}
+    assert (out / "steady_max_vs_stiffness_ratio.png").exists()
+
+
+def test_episodes_change_the_true_plant_only():
+    values = {"load_mass_ratio": [2.0], "stiffness_ratio": [0.5], "disturbance_frequency": [3.0],
+              "disturbance_scale": [0.25], "noise_std": [0.01]}
+    (ep,) = build_episodes(sweep_points(values), ["rbcfc"], [4], swept=list(values))
+    p = ep.config["params"]
+    assert (p.M, p.I, p.K) == (2 * PAPER_PARAMS.M, 2 * PAPER_PARAMS.I, 0.5 * PAPER_PARAMS.K)
+    assert ep.config["nominal_params"] == PAPER_PARAMS and ep.seed == 4
+    dist = ep.config["disturbance"]
+    assert dist["scale"] == 0.25
+    assert [t["frequency"] for t in dist["w1"] + dist["w2"] if "frequency" in t] == [3.0, 3.0]
+    assert ep.config["noise_std"] == 0.01 and ep.labels["load_mass_ratio"] == 2.0
+
+
+def test_points():
+    grid = sweep_points({"load_mass_ratio": [1.0, 2.0], "noise_std": [0.0, 0.1, 0.2]})
+    assert len(grid) == 6 and {p["stiffness_ratio"] for p in grid} == {1.0}
+    assert parse_values("0.5:2", "x") == (0.5, 2.0) and parse_values("1,2", "x") == [1.0, 2.0]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--load-mass", "a,b"], "--load-mass"),
+    (["--load-mass", "0.5:2"], "--sample"),
+    (["--load-mass", "-1"], "--load-mass"),
+    (["--controllers", "pid"], "controllers"),
+    (["--duration", "0"], "--duration"),
+])
+def test_bad_arguments(argv, message, tmp_path, capsys):
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_ray_missing_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` fail
+    with pytest.raises(SystemExit, match="pip install"):
+        main(["--ray-address", "auto", "--duration", "0.01", "--controllers", "rbcfc", "--out", str(tmp_path)])
+
+
+def test_ray_path_runs_chunks_as_tasks(tmp_path, monkeypatch):
+    """A stand-in for Ray that runs each task when it is submitted: the sweep must split the
+    episodes into tasks and put the chunks' metrics back in order."""
+    calls = {"init": [], "tasks": 0}
+
+    class Ref:
+        def __init__(self, value):
+            self.value = value
+
+    def remote(**options):
+        def wrap(function):
+            def submit(*args):
+                calls["tasks"] += 1
+                return Ref(function(*args))
+            return types.SimpleNamespace(remote=submit)
+        return wrap
+
+    fake = types.SimpleNamespace(
+        init=lambda address, ignore_reinit_error: calls["init"].append(address),
+        remote=remote,
+        wait=lambda pending, num_returns: (pending[-1:], pending[:-1]),  # out of order on purpose
+        get=lambda ref: ref.value,
+    )
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    argv = ["--load-mass", "0.9,1,1.1", "--controllers", "rbcfc,afcfc", "--duration", "0.5"]
+    assert main([*argv, "--ray-address", "ray://head:10001", "--ray-chunk", "4", "--out", str(tmp_path / "r")]) == 0
+    assert calls == {"init": ["ray://head:10001"], "tasks": 2}  # 6 episodes in chunks of 4
+    assert main([*argv, "--out", str(tmp_path / "local")]) == 0
+    _, on_ray = read_csv(tmp_path / "r" / "sweep.csv")
+    _, local = read_csv(tmp_path / "local" / "sweep.csv")
+    assert on_ray == local
