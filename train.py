@@ -39,6 +39,7 @@ class Args:
     start: str = "snapshot"  # episode start: snapshot (random time of a base-only run) or zero
     n_envs: int = 2  # parallel training envs (DummyVecEnv)
     chatter_weight: float = 3.0  # reward penalty on (a - a_prev)^2 (FJMResidual-v0's default)
+    noise_std: float = 0.0  # measurement noise (rad, rad/s) on all four states during training
     effort_weight: float = 0.01  # reward penalty on a^2 (FJMResidual-v0's default)
     learning_rate: float = 3e-4  # optimiser step size
     learning_starts: int = 2_000  # SAC/TD3: random-free warm-up steps before the first gradient step
@@ -92,7 +93,7 @@ def make_env(args: Args, seed: int):
         env = gym.make(
             "FJMResidual-v0", scenario=args.scenario, base=args.base, residual=args.residual,
             action_every=args.action_every, start=args.start, chatter_weight=args.chatter_weight,
-            effort_weight=args.effort_weight,
+            effort_weight=args.effort_weight, noise_std=args.noise_std,
             max_episode_steps=int(round(args.episode_seconds / (1e-4 * args.action_every))),
         )
         env.reset(seed=seed)

@@ -16,7 +16,7 @@ from agents.controller_kernels import KIND_IDS, controller_act
 from agents.policy import ReferencePolicy
 from agents.signals import N_SIGNALS, SIG_ACTION, SIGNALS
 from fjm_gym._jit import njit
-from fjm_gym.step_kernel import OUT_D1, OUT_D2, OUT_SIZE, env_step, observe
+from fjm_gym.step_kernel import OUT_D1, OUT_D2, OUT_SIZE, env_step, measure, observe
 
 __all__ = ["run_closed_loop", "simulate", "Trajectory"]
 
@@ -33,7 +33,7 @@ def run_closed_loop(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_scale, 
     out = np.empty(OUT_SIZE)
     t0 = k0 * dt
     observe(t0, x, p, w2_in, dist_terms, dist_scale, ref_terms, out)
-    meas = np.empty(4)
+    obs = np.empty(9)
     for k in range(n_steps + 1):
         for i in range(4):
             rec_x[k, i] = out[i]
@@ -43,15 +43,10 @@ def run_closed_loop(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_scale, 
         rec_d[k, 1] = out[OUT_D2]
         if k == n_steps:
             break
+        measure(out, noise, k, True, noise_std, bound, obs)
         for i in range(4):
-            m = out[i] + noise[k, i] * noise_std[i]
-            if m > bound[i]:
-                m = bound[i]
-            elif m < -bound[i]:
-                m = -bound[i]
-            meas[i] = m
-            rec_meas[k, i] = m
-        u = controller_act(kind, s, c, meas, out[4:9], 0.0, 0.0, u_max)
+            rec_meas[k, i] = obs[i]
+        u = controller_act(kind, s, c, obs[0:4], obs[4:9], 0.0, 0.0, u_max)
         rec_u[k] = u
         for i in range(N_SIGNALS):
             rec_sig[k, i] = s[i]

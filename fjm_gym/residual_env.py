@@ -160,7 +160,7 @@ class FJMResidualEnv(gym.Env):
         self.observation_space = spaces.Box(-10.0, 10.0, shape=(len(OBSERVATION_NAMES),), dtype=np.float32)
         self.reward_range = (-math.log10(1 + math.pi / self.error_floor) - self.effort_weight - 4 * self.chatter_weight, 0.0)
         self._out = np.zeros(OUT_SIZE)
-        self._meas = np.zeros(4)
+        self._meas = np.zeros(9)
         self._s = new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
@@ -211,7 +211,7 @@ class FJMResidualEnv(gym.Env):
         self._prev_action = 0.0
         self._diverged = False
         observe(0.0, self._x, *self._plant[:5], self._out)
-        self._meas[:] = self._out[:4]
+        self._meas[:] = self._out[:9]
         if start_time is None and self.start == "snapshot":
             n_max = int(round(self.start_time_max / self.dt))
             start_time = self.np_random.integers(0, n_max + 1) * self.dt

@@ -7,7 +7,7 @@ import math
 from agents.controller_kernels import controller_act
 from fjm_gym._jit import njit
 from agents.signals import SIG_ACTION, SIG_D1, SIG_D2, SIG_U_CMD
-from fjm_gym.step_kernel import OUT_E1, env_step
+from fjm_gym.step_kernel import OUT_E1, env_step, measure
 
 
 @njit
@@ -16,7 +16,7 @@ def residual_control_steps(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_
     """Run ``n`` control steps from step ``k0`` with the residuals held.
 
     ``out`` holds the env's observation buffer at step ``k0`` (true state, reference, ...) and is
-    advanced; ``meas`` receives the last measurement. Each step is exactly
+    advanced; ``meas`` (9 entries) receives the last observation (measured state, reference). Each step is exactly
     ``env.step(base.predict(obs))`` of FJM-v0 (same kernels, same noise row ``k``), with the
     residual entering the base controller. Returns ``(steps done, diverged, Σ e1², max |e1|)``
     over the true ``e1`` after each step.
@@ -26,14 +26,8 @@ def residual_control_steps(kind, s, c, u_max, x, k0, p, w2_in, dist_terms, dist_
     sum_u2 = 0.0
     for j in range(n):
         k = k0 + j
-        for i in range(4):
-            m = out[i] + noise[k, i] * noise_std[i]
-            if m > bound[i]:
-                m = bound[i]
-            elif m < -bound[i]:
-                m = -bound[i]
-            meas[i] = m
-        u = controller_act(kind, s, c, meas, out[4:9], alpha1_residual, torque_residual, u_max)
+        measure(out, noise, k, True, noise_std, bound, meas)
+        u = controller_act(kind, s, c, meas[0:4], meas[4:9], alpha1_residual, torque_residual, u_max)
         if env_step(x, k * dt, u, s[SIG_ACTION], dt, n_sub, p, w2_in, dist_terms, dist_scale, ref_terms, bound, 0.0, out):
             return j, True, sum_e2, max_e, sum_u2
         sum_u2 += u * u
