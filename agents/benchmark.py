@@ -119,9 +119,16 @@ def evaluate_residual(model, base: str = "rbcfc", residual: str = "alpha1", dura
 
 
 def _suite_summary(per_case: dict[str, list[EpisodeResult]]) -> dict[str, float]:
-    """Suite means: each case's mean over its seeds, then the mean over cases."""
+    """Suite means: each case's mean over its seeds, then the mean over cases (failed episodes
+    are left out of the means and counted in ``failures``)."""
     keys = ("rms_e1", "steady_max", "rms_torque")
-    summary = {k: float(np.mean([np.mean([getattr(r, k) for r in rs]) for rs in per_case.values()])) for k in keys}
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a case whose every seed failed is NaN
+            summary = {k: float(np.nanmean([np.nanmean([getattr(r, k) for r in rs]) for rs in per_case.values()]))
+                       for k in keys}
     summary["failures"] = int(sum(r.failed for rs in per_case.values() for r in rs))
     return summary
 
@@ -202,6 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     print("\nRMS e1 (rad, t ≥ 2.4 s) per held-out case:\n")
     print(case_table)
+    verdict = _residual_verdict(rows)
+    if verdict:
+        print("\n" + verdict)
+        case_table += "\n\n" + verdict
     (out / "benchmark.md").write_text(table + "\n\n" + case_table + "\n")
     with (out / "benchmark.csv").open("w") as f:
         f.write("controller,run,case,seed_index,rms_e1,steady_max,rms_torque,failed\n")
@@ -217,6 +228,26 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _residual_verdict(rows) -> str:
+    """Issue 4's goal, stated: mean RMS e1 vs RBCFC, and every case where a residual is worse."""
+    if "RBCFC + residual" not in rows:
+        return ""
+    base = rows["RBCFC"][0]
+    base_mean = _suite_summary(base)["rms_e1"]
+    ratios = [_suite_summary(r)["rms_e1"] / base_mean for r in rows["RBCFC + residual"]]
+    worse = []
+    for run, res in enumerate(rows["RBCFC + residual"]):
+        for case, eps in res.items():
+            ours = np.mean([r.rms_e1 for r in eps])
+            theirs = np.mean([r.rms_e1 for r in base[case]])
+            if not ours <= theirs:  # NaN (a failure) counts as worse
+                worse.append(f"{case} (training seed #{run + 1}: {ours / theirs:.2f}x)")
+    lines = [f"RBCFC + residual vs RBCFC, mean RMS e1 over the suite: {', '.join(f'{r:.2f}' for r in ratios)} "
+             f"per training seed (mean {np.mean(ratios):.2f}, i.e. {100 * (1 - np.mean(ratios)):.0f} % lower)."]
+    lines.append("Cases where a residual is worse than RBCFC alone: " + ("; ".join(worse) if worse else "none") + ".")
+    return "\n".join(lines)
+
+
 def _plots(rows, traces, out: Path) -> None:
     import matplotlib
 
@@ -228,8 +259,13 @@ def _plots(rows, traces, out: Path) -> None:
     width = 0.8 / len(rows)
     for j, (label, results) in enumerate(rows.items()):
         vals = np.array([[np.mean([r.rms_e1 for r in res[c]]) for c in cases] for res in results])
-        mean = np.nanmean(vals, axis=0)
-        err = np.nanstd(vals, axis=0) if len(results) > 1 else None
+        with np.errstate(all="ignore"):
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # failed cases are NaN: no bar
+                mean = np.nanmean(vals, axis=0)
+                err = np.nanstd(vals, axis=0) if len(results) > 1 else None
         ax.bar(np.arange(len(cases)) + (j - (len(rows) - 1) / 2) * width, mean, width, yerr=err, label=label)
     ax.set_yscale("log")
     ax.set_xticks(np.arange(len(cases)), cases, rotation=25, ha="right")
