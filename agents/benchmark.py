@@ -14,9 +14,11 @@ step). A residual policy that outputs zero gives exactly the RBCFC's numbers.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,13 +124,9 @@ def _suite_summary(per_case: dict[str, list[EpisodeResult]]) -> dict[str, float]
     """Suite means: each case's mean over its seeds, then the mean over cases (failed episodes
     are left out of the means and counted in ``failures``)."""
     keys = ("rms_e1", "steady_max", "rms_torque")
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # a case whose every seed failed is NaN
-            summary = {k: float(np.nanmean([np.nanmean([getattr(r, k) for r in rs]) for rs in per_case.values()]))
-                       for k in keys}
+    with _quiet_nan():  # a case whose every seed failed is NaN
+        summary = {k: float(np.nanmean([np.nanmean([getattr(r, k) for r in rs]) for rs in per_case.values()]))
+                   for k in keys}
     summary["failures"] = int(sum(r.failed for rs in per_case.values() for r in rs))
     return summary
 
@@ -259,22 +257,13 @@ def _plots(rows, traces, out: Path) -> None:
     width = 0.8 / len(rows)
     for j, (label, results) in enumerate(rows.items()):
         vals = np.array([[np.mean([r.rms_e1 for r in res[c]]) for c in cases] for res in results])
-        with np.errstate(all="ignore"):
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # failed cases are NaN: no bar
-                mean = np.nanmean(vals, axis=0)
-                err = np.nanstd(vals, axis=0) if len(results) > 1 else None
+        with _quiet_nan():  # failed cases are NaN: no bar
+            mean = np.nanmean(vals, axis=0)
+            err = np.nanstd(vals, axis=0) if len(results) > 1 else None
         ax.bar(np.arange(len(cases)) + (j - (len(rows) - 1) / 2) * width, mean, width, yerr=err, label=label)
-    ax.set_yscale("log")
     ax.set_xticks(np.arange(len(cases)), cases, rotation=25, ha="right")
     ax.set_ylabel("RMS e1 (rad), t ≥ 2.4 s")
-    ax.set_title("Held-out suite: classic vs learned (fjm-benchmark)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "heldout_rms_e1.png", dpi=110)
-    plt.close(fig)
+    _save(fig, ax, "Held-out suite: classic vs learned (fjm-benchmark)", out / "heldout_rms_e1.png")
     if not traces:
         return
     import gymnasium as gym
@@ -291,11 +280,26 @@ def _plots(rows, traces, out: Path) -> None:
     ax.plot(t, np.abs(base.e1[every::every]), lw=0.8, label="RBCFC")
     for label, trace in traces.items():
         ax.plot(t, np.abs(trace), lw=0.8, label=label)
-    ax.set_yscale("log")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("|e1| (rad)")
-    ax.set_title("Paper scenario: |e1| with and without the learned residual (fjm-benchmark)")
+    _save(fig, ax, "Paper scenario: |e1| with and without the learned residual (fjm-benchmark)",
+          out / "paper_e1_residual.png")
+
+
+def _save(fig, ax, title: str, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    ax.set_yscale("log")
+    ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "paper_e1_residual.png", dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+@contextlib.contextmanager
+def _quiet_nan():
+    """Means over arrays with NaN (failed episodes) without numpy's warnings."""
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
