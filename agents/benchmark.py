@@ -8,7 +8,9 @@ and writes plots, CSV and markdown into ``--out``.
 
 The classic controllers run through :func:`agents.closed_loop.simulate`; the learned ones
 through FJMResidual-v0 (all episodes of one model batched through one ``predict`` per agent
-step). A residual policy that outputs zero gives exactly the RBCFC's numbers.
+step). A residual policy that outputs zero gives exactly the RBCFC's trajectory; its metrics then
+differ from the RBCFC row only by where the windows start (the residual path sums whole agent
+steps, 1 ms, the classic path control steps).
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ import numpy as np
 
 import fjm_gym  # noqa: F401
 from agents.heldout import HELDOUT_CASES, case_env_kwargs
+from agents.metrics import PAPER_DEFINITIONS, tracking_metrics
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
-TRANSIENT_END = 2.4  # s: RMS values from here on (the MSE window of Table 1 ends here)
-STEADY_START = 5.0  # s: steady max |e1| from here on, as in the Table 1 reproduction
+TRANSIENT_END = PAPER_DEFINITIONS.mse_window[1]  # s: RMS values after this (Table 1's MSE window ends here)
+STEADY_START = PAPER_DEFINITIONS.steady_start  # s: steady max |e1| from here on, as in Table 1
 
 
 @dataclass
@@ -43,13 +46,9 @@ class EpisodeResult:
 def _metrics(t: np.ndarray, e1: np.ndarray, u: np.ndarray, tu: np.ndarray, failed: bool) -> EpisodeResult:
     if failed:
         return EpisodeResult(math.nan, math.nan, math.nan, True)
-    w = t >= TRANSIENT_END
-    return EpisodeResult(
-        rms_e1=float(np.sqrt(np.mean(e1[w] ** 2))),
-        steady_max=float(np.max(np.abs(e1[t >= STEADY_START]))),
-        rms_torque=float(np.sqrt(np.mean(u[tu >= TRANSIENT_END] ** 2))),
-        failed=False,
-    )
+    m = tracking_metrics(t, e1)
+    return EpisodeResult(rms_e1=m["rms_after"], steady_max=m["steady_max"],
+                         rms_torque=float(np.sqrt(np.mean(u[tu > TRANSIENT_END] ** 2))), failed=False)
 
 
 def evaluate_classic(name: str, duration: float = 10.0) -> dict[str, list[EpisodeResult]]:

@@ -38,12 +38,14 @@ TABLE1 = {
 
 def tracking_metrics(t: np.ndarray, e1: np.ndarray, defs: MetricDefinitions = PAPER_DEFINITIONS) -> dict[str, float]:
     """``t_s``, ``mse`` and ``steady_max`` of one trajectory, plus ``rms_steady`` (RMS from the
-    steady start). NaN where the trajectory is too short."""
+    steady start) and ``rms_after`` (RMS after the MSE window, i.e. once the transient is over).
+    NaN where the trajectory is too short."""
     t = np.asarray(t)
     e1 = np.abs(np.asarray(e1))
     lo, hi = defs.mse_window
     w = (t >= lo) & (t <= hi)
     steady = t >= defs.steady_start
+    after = t > hi
     band = defs.settle_fraction * e1[0]
     inside = np.flatnonzero(e1 <= band)
     return {
@@ -51,4 +53,5 @@ def tracking_metrics(t: np.ndarray, e1: np.ndarray, defs: MetricDefinitions = PA
         "mse": float(np.mean(e1[w] ** 2)) if w.any() else float("nan"),
         "steady_max": float(e1[steady].max()) if steady.any() else float("nan"),
         "rms_steady": float(np.sqrt(np.mean(e1[steady] ** 2))) if steady.any() else float("nan"),
+        "rms_after": float(np.sqrt(np.mean(e1[after] ** 2))) if after.any() else float("nan"),
     }

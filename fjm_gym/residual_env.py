@@ -166,7 +166,6 @@ class FJMResidualEnv(gym.Env):
         self._prev_action = 0.0
         self._d_prev = np.zeros(2)
         self._obs64 = np.zeros(len(OBSERVATION_NAMES))
-        self._diverged = False
 
     # -- helpers --------------------------------------------------------------------------------
     def _ensure_noise(self, k_end: int) -> None:
@@ -209,7 +208,6 @@ class FJMResidualEnv(gym.Env):
         self._s = self._new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
-        self._diverged = False
         observe(0.0, self._x, *self._plant[:5], self._out)
         self._meas[:] = self._out[:9]
         if start_time is None and self.start == "snapshot":
@@ -234,7 +232,6 @@ class FJMResidualEnv(gym.Env):
         done, diverged, sum_e2, max_e, sum_u2 = self._run(self.action_every, alpha1_res, torque_res, a)
         penalty = self.effort_weight * a * a + self.chatter_weight * (a - self._prev_action) ** 2
         if diverged:
-            self._diverged = True
             reward = self.reward_range[0]
             e_rms = float("nan")
         else:
