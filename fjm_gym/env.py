@@ -164,6 +164,7 @@ class FJMEnv(gym.Env):
     def __init__(self, scenario: str = "paper", render_mode: str | None = None, **overrides: Any) -> None:
         self.config: FJMConfig = make_config(scenario, **overrides)
         self.scenario = scenario
+        self._noise_tail: np.ndarray | None = None  # see draw_noise()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
@@ -269,6 +270,7 @@ class FJMEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        self._noise_tail = None  # draw_noise() starts the stream anew
         options = {} if options is None else dict(options)
         unknown = set(options) - {"x0", "x0_spread"}
         if unknown:
@@ -347,22 +349,29 @@ class FJMEnv(gym.Env):
         }
 
     def draw_noise(self, n: int) -> np.ndarray:
-        """The standardised noise rows of the next ``n`` observations, from just after ``reset``.
+        """The next ``n`` standardised noise rows of this episode's measurement stream.
 
-        Row 0 is the one the reset observation used; rows 1… are those :meth:`step` would use.
-        Consumes the env's RNG exactly as ``n − 1`` steps would. Zeros when noise is off.
+        The first call after ``reset`` starts with row 0 (the one the reset observation used);
+        each further call continues where the last one stopped. The rows are exactly those
+        :meth:`step` would use, so a compiled loop fed with them observes what the env would;
+        the env's own stream is handed out by it (do not mix with :meth:`step`). Zeros when noise
+        is off.
         """
-        if self._k != 0 or self._ep[EP_NOISE_I] != 1:
-            if not self._noisy:
-                return np.zeros((n, 4))
-            raise RuntimeError("draw_noise() must be called right after reset()")
         if not self._noisy:
             return np.zeros((n, 4))
-        blocks = [self._noise.copy()]
-        while len(blocks) * _NOISE_BLOCK < n:
+        if self._noise_tail is None:
+            if self._k != 0 or self._ep[EP_NOISE_I] != 1:
+                raise RuntimeError("the first draw_noise() of an episode must come right after reset()")
+            self._noise_tail = self._noise.copy()
+            self._ep[EP_NOISE_I] = _NOISE_BLOCK  # the env's own stream has been handed out
+        blocks = [self._noise_tail]
+        have = blocks[0].shape[0]
+        while have < n:  # whole blocks, in the order step() would draw them
             blocks.append(self.np_random.standard_normal((_NOISE_BLOCK, 4)))
-        self._ep[EP_NOISE_I] = _NOISE_BLOCK  # the env's own stream has been handed out
-        return np.concatenate(blocks)[:n]
+            have += _NOISE_BLOCK
+        rows = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
+        self._noise_tail = rows[n:]
+        return rows[:n]
 
     # -- accessors -----------------------------------------------------------------------------
     @property

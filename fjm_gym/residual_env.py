@@ -11,13 +11,12 @@ from gymnasium import spaces
 
 from fjm_gym.env import FJMEnv, action_to_float
 from fjm_gym.residual_kernel import residual_agent_step, residual_observation
-from fjm_gym.step_kernel import OUT_E1, OUT_SIZE, observe
+from fjm_gym.step_kernel import NOISE_BLOCK, OUT_E1, OUT_SIZE, observe
 
 __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
 
 RESIDUAL_MODES = ("alpha1", "torque")
 BASES = ("rbcfc", "cbc", "afcfc", "none")
-_NOISE_BLOCK = 1024
 
 #: Entries of the agent's observation (all measured or computed by the base; no clock).
 OBSERVATION_NAMES = (
@@ -169,17 +168,10 @@ class FJMResidualEnv(gym.Env):
 
     # -- helpers --------------------------------------------------------------------------------
     def _ensure_noise(self, k_end: int) -> None:
-        """Make the noise table cover control step ``k_end``, continuing the env's own stream.
-
-        The table at least doubles each time (amortised O(1) per step). Drawing ``m`` blocks
-        at once gives the same numbers as ``m`` draws of one block (the generator consumes its
-        stream value by value), so the rows equal those FJM-v0's ``step`` would use.
-        """
+        """Make the noise table cover control step ``k_end``: the env's own stream continued
+        (:meth:`FJMEnv.draw_noise`), at least doubling the table (amortised O(1) per step)."""
         have = self._noise.shape[0]
-        blocks = max(-(-(k_end + 1 - have) // _NOISE_BLOCK), have // _NOISE_BLOCK)
-        shape = (blocks * _NOISE_BLOCK, 4)
-        extra = self.fjm.np_random.standard_normal(shape) if self._noisy else np.zeros(shape)
-        self._noise = np.concatenate([self._noise, extra])
+        self._noise = np.concatenate([self._noise, self.fjm.draw_noise(max(k_end + 1 - have, have))])
 
     def _run(self, n: int, alpha1_res: float, torque_res: float, prev_action: float):
         """Advance ``n`` control steps and refresh the observation buffer (one compiled call)."""
@@ -203,8 +195,7 @@ class FJMResidualEnv(gym.Env):
         self._noise_std = ki["noise_std"]
         self._plant = (ki["p"], ki["w2_in"], ki["dist_terms"], ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"],
                        ki["substeps"])
-        self._noisy = bool(np.any(self._noise_std > 0))
-        self._noise = self.fjm.draw_noise(_NOISE_BLOCK)
+        self._noise = self.fjm.draw_noise(NOISE_BLOCK)
         self._s = self._new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0

@@ -338,7 +338,7 @@ class FJMVectorEnv(VectorEnv):
         skip = self._autoreset
         if self._noisy:  # a copy whose noise block is used up draws the next one, as FJMEnv.step does
             for i in np.flatnonzero((self._noise_i >= NOISE_BLOCK) & ~skip):
-                self._noise[i] = self._configurators[i].np_random.standard_normal((NOISE_BLOCK, 4))
+                self._noise[i] = self._configurators[i].draw_noise(NOISE_BLOCK)
                 self._noise_i[i] = 0
         obs = np.empty((n, 9))
         rew = np.empty(n)
