@@ -386,6 +386,11 @@ class FJMEnv(gym.Env):
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self):
+        return self.render_state(self._x, self._k)
+
+    def render_state(self, x: np.ndarray, k: int):
+        """Draw the true state ``x`` at control step ``k`` of this episode (for
+        :class:`fjm_gym.residual_env.FJMResidualEnv`, which advances the plant itself)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
             return None
@@ -394,8 +399,8 @@ class FJMEnv(gym.Env):
 
             self._renderer = FJMRenderer(self.render_mode, self.metadata["render_fps"])
         ref = np.empty(5)
-        evaluate_reference(self._k * self.dt, self._ref_terms, ref)
-        return self._renderer.draw(float(self._x[0]), float(self._x[2]), float(ref[0]), self._k * self.dt)
+        evaluate_reference(k * self.dt, self._ref_terms, ref)
+        return self._renderer.draw(float(x[0]), float(x[2]), float(ref[0]), k * self.dt)
 
     def close(self) -> None:
         if self._renderer is not None:

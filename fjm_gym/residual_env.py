@@ -240,9 +240,7 @@ class FJMResidualEnv(gym.Env):
         return obs, float(reward), diverged, False, info
 
     def render(self):
-        self.fjm._x = self._x  # the renderer draws the inner env's state
-        self.fjm._k = self._k
-        return self.fjm.render()
+        return self.fjm.render_state(self._x, self._k)
 
     def close(self) -> None:
         self.fjm.close()
