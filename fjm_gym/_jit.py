@@ -4,19 +4,25 @@ from __future__ import annotations
 
 import numba
 
-#: Every kernel is compiled once, cached on disk (``__pycache__``) and reused by the env,
-#: the controllers, the batch simulator and the tests. ``error_model="numpy"`` keeps IEEE
-#: semantics (1/0 → inf) so a diverging run is caught by the finiteness check, not an exception.
-njit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# Before any kernel is decorated: where they are cached, and a freshness stamp covering every
+# source they may inline or read (numba's own covers only the file defining each kernel).
+from fjm_gym._cache import CACHING
+
+#: Every kernel is compiled once, cached on disk (:mod:`fjm_gym._cache`: ``__pycache__`` by
+#: default, ``FJM_GYM_CACHE_DIR`` if set) and reused by the env, the controllers, the batch
+#: simulator and the tests; an edit of any source of ``fjm_gym`` or ``agents`` recompiles them.
+#: ``error_model="numpy"`` keeps IEEE semantics (1/0 → inf) so a diverging run is caught by the
+#: finiteness check, not an exception.
+njit = numba.njit(cache=CACHING, nogil=True, error_model="numpy")
 
 #: For the small kernels called inside hot loops (an RK4 stage, a disturbance term loop, a
 #: controller's building blocks): inlined at numba-IR level into every caller, because a numba
 #: call that is not inlined passes its results through memory and a status code, which costs
 #: more than these kernels' arithmetic. Same numbers as a call: no fast-math, same operations.
-njit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+njit_inline = numba.njit(cache=CACHING, nogil=True, error_model="numpy", inline="always")
 
 #: For loops over independent copies (the vector env): ``prange`` runs them on all cores.
-njit_parallel = numba.njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+njit_parallel = numba.njit(cache=CACHING, nogil=True, error_model="numpy", parallel=True)
 
 
 def inlined(kernel):

@@ -27,11 +27,20 @@ class FJMRenderer:
         # Only the display is initialised (for "human"): pygame.init() would also open the audio
         # device, which fails noisily on machines without a sound card. rgb_array needs no init.
         if render_mode == "human":
-            pygame.display.init()
-            self.screen = pygame.display.set_mode((self.size, self.size))
+            self._window()
         else:
             self.screen = pygame.Surface((self.size, self.size))
         self.clock = pygame.time.Clock()
+
+    def _window(self):
+        """pygame's window (one per process, shared by every "human" renderer), opened anew if
+        another renderer (a copy of the env) has closed it."""
+        pg = self.pygame
+        if not pg.display.get_init() or pg.display.get_surface() is None:
+            pg.display.init()
+            pg.display.set_mode((self.size, self.size))
+        self.screen = pg.display.get_surface()
+        return self.screen
 
     def draw(self, q: float, theta: float, y_d: float, time: float):
         pg = self.pygame
@@ -55,7 +64,8 @@ class FJMRenderer:
         gfxdraw.filled_circle(surf, c, c, motor_r, (60, 60, 160))
         mark = tip(theta, motor_r)
         pg.draw.line(surf, (255, 255, 255), (c, c), mark, 3)
-        self.screen.blit(surf, (0, 0))
+        screen = self._window() if self.render_mode == "human" else self.screen
+        screen.blit(surf, (0, 0))
         if self.render_mode == "human":
             pg.event.pump()
             self.clock.tick(self.fps)

@@ -1,0 +1,244 @@
+"""Where numba caches this project's compiled kernels, and when a cached kernel is stale.
+
+Numba keys a cached kernel on the source of the file that defines it. Our kernels inline kernels
+of other files (``inline="always"``, :func:`fjm_gym._jit.inlined`) and read constants of other
+modules, so an edit of ``dynamics.py`` must also invalidate the cached env step of
+``step_kernel.py``. :class:`ProjectCacheLocator` therefore stamps every kernel of the packages
+``fjm_gym`` and ``agents`` with one hash of all their Python sources: any edit of any of them
+recompiles all our kernels (conservative, and simple enough to trust). Kernels of other packages
+keep numba's own locators. The hash is taken when this module is imported; a process loads or
+saves a cached kernel only while the sources on disk still have that hash, so that a module
+imported after an edit (whose kernels then mix old and new code) never serves or stores code under
+a stamp that does not describe it.
+
+The cache directory is the first usable of:
+
+1. ``FJM_GYM_CACHE_DIR`` (a subdirectory per source directory);
+2. numba's ``NUMBA_CACHE_DIR``, if set (the same layout);
+3. ``__pycache__`` beside each source file (numba's default);
+4. the user cache directory (``~/.cache/fjm_gym`` on Linux);
+5. a private directory of the user in the system's temporary directory.
+
+Usable means: every directory of the packages' sources gets a cache directory that can be
+created and written. If a location set by a variable is not usable, or only 5 is, or none is
+(then nothing is cached: every process compiles anew), one :class:`KernelCacheWarning` says so.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import stat
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+from numba.core import caching, config
+from numba.misc.appdirs import AppDirs
+
+__all__ = ["KernelCacheWarning", "ProjectCacheLocator", "CACHE_ROOT", "CACHING", "SOURCE_STAMP", "install"]
+
+#: The packages whose kernels this locator caches (installed side by side, see pyproject.toml).
+PACKAGES = ("fjm_gym", "agents")
+
+
+class KernelCacheWarning(UserWarning):
+    """The compiled kernels cannot be cached where asked, or cannot be cached at all."""
+
+
+def _package_dirs() -> tuple[str, ...]:
+    top = Path(__file__).resolve().parent.parent
+    return tuple(str(top / name) for name in PACKAGES if (top / name / "__init__.py").is_file())
+
+
+def _sources(package_dirs: tuple[str, ...]) -> list[Path]:
+    return sorted(p for d in package_dirs for p in Path(d).rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def _source_stamp(package_dirs: tuple[str, ...], sources: list[Path]) -> str:
+    """SHA-256 of every source file (its path in the package and its bytes)."""
+    top = Path(package_dirs[0]).parent
+    digest = hashlib.sha256()
+    for path in sources:
+        digest.update(path.relative_to(top).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def _file_states(sources: list[Path]) -> tuple:
+    states = []
+    for path in sources:
+        try:
+            st = path.stat()
+        except OSError:
+            return ()
+        states.append((st.st_mtime_ns, st.st_size))
+    return tuple(states)
+
+
+def _subdir(root: str, source_dir: str) -> str:
+    """A cache directory under ``root`` for the sources of ``source_dir`` (numba's layout)."""
+    return os.path.join(root, caching._CacheLocator.get_suitable_cache_subpath(os.path.join(source_dir, "x.py")))
+
+
+def _writable(path: str) -> bool:
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError:
+        return False
+    return True
+
+
+def _private_temp_root() -> str | None:
+    """``<tmp>/fjm_gym-cache-<user>``, created for this user alone (others could plant code in a
+    shared one: numba's cache files are unpickled). None if no such directory can be had."""
+    try:
+        user = str(os.getuid()) if hasattr(os, "getuid") else os.environ.get("USERNAME", "user")
+        root = os.path.join(tempfile.gettempdir(), f"fjm_gym-cache-{user}")
+        os.makedirs(root, mode=0o700, exist_ok=True)
+        st = os.lstat(root)
+    except OSError:
+        return None
+    if not stat.S_ISDIR(st.st_mode):  # a symbolic link or a file planted there
+        return None
+    if hasattr(os, "getuid") and (st.st_uid != os.getuid() or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)):
+        return None
+    return root
+
+
+def choose_cache_root(source_dirs: list[str], explicit: str | None, numba_dir: str | None,
+                      user_dir: str | None, temp_root) -> tuple[str | None, str | None]:
+    """The cache root (``""`` for ``__pycache__`` beside the sources, None for no caching) and the
+    warning to give about it (None if none).
+
+    :param source_dirs: every directory holding sources of the packages.
+    :param explicit: ``FJM_GYM_CACHE_DIR`` or None; :param numba_dir: ``NUMBA_CACHE_DIR`` or None.
+    :param user_dir: the user cache directory or None.
+    :param temp_root: a callable returning the private temporary root, or None if there is none.
+    """
+    def usable(root: str) -> bool:
+        return all(_writable(_subdir(root, d) if root else os.path.join(d, "__pycache__")) for d in source_dirs)
+
+    unusable = []
+    for name, root in (("FJM_GYM_CACHE_DIR", explicit), ("NUMBA_CACHE_DIR", numba_dir)):
+        if root:
+            root = os.path.abspath(root)
+            if usable(root):
+                return root, (f"{unusable[0]} is not writable; caching compiled kernels in {name}={root}"
+                              if unusable else None)
+            unusable.append(f"{name}={root}")
+    for root in ("", user_dir):
+        if root is not None and usable(root):
+            return root, (f"{' and '.join(unusable)}: not writable; caching compiled kernels in "
+                          f"{'__pycache__ beside the sources' if not root else root}" if unusable else None)
+    tried = unusable + [f"__pycache__ beside the sources ({source_dirs[0]})"] + ([user_dir] if user_dir else [])
+    temp = temp_root()
+    if temp is not None and usable(temp):
+        return temp, (f"no writable cache location among {', '.join(tried)}; caching compiled kernels in the "
+                      f"temporary directory {temp} (set FJM_GYM_CACHE_DIR to a writable directory to keep them)")
+    return None, (f"no writable cache location among {', '.join(tried)} or a temporary directory: compiled "
+                  f"kernels are not cached, every process compiles them anew (set FJM_GYM_CACHE_DIR to a "
+                  f"writable directory)")
+
+
+_PACKAGE_DIRS = _package_dirs()
+_SOURCES = _sources(_PACKAGE_DIRS)
+_STATES = _file_states(_SOURCES)
+#: Hash of all sources of :data:`PACKAGES` at import: the freshness stamp of our cached kernels.
+SOURCE_STAMP = _source_stamp(_PACKAGE_DIRS, _SOURCES)
+
+
+def sources_unchanged() -> bool:
+    """Whether the sources on disk still hash to :data:`SOURCE_STAMP` (a cheap ``stat`` of each
+    file first; the hash again only if one of them was touched)."""
+    global _STATES
+    states = _file_states(_SOURCES)
+    if states == _STATES:
+        return True
+    try:
+        same = _source_stamp(_PACKAGE_DIRS, _SOURCES) == SOURCE_STAMP
+    except OSError:  # a file was removed
+        return False
+    if same:
+        _STATES = states
+    return same
+
+
+class _Stamp:
+    """What numba stores with each cached kernel of ours and compares at load: equal to a stored
+    stamp only if that is :data:`SOURCE_STAMP` and the sources are still those; stored as
+    :data:`SOURCE_STAMP`, or, if the sources changed since import, as a value no process matches."""
+
+    __slots__ = ()
+    __hash__ = None
+
+    def __eq__(self, other: object) -> bool:
+        return other == SOURCE_STAMP and sources_unchanged()
+
+    def __ne__(self, other: object) -> bool:
+        return not self.__eq__(other)
+
+    def __reduce__(self):
+        return str, (SOURCE_STAMP if sources_unchanged() else "sources changed after import: never fresh",)
+
+    def __repr__(self) -> str:
+        return f"<fjm_gym sources {SOURCE_STAMP[:12]}>"
+
+
+_STAMP = _Stamp()
+_user_cache = AppDirs(appname="fjm_gym", appauthor=False).user_cache_dir
+_root, _warning = choose_cache_root(
+    sorted({str(p.parent) for p in _SOURCES}), os.environ.get("FJM_GYM_CACHE_DIR") or None,
+    config.CACHE_DIR or None, _user_cache, _private_temp_root)
+#: Whether the kernels are cached on disk at all.
+CACHING = _root is not None
+#: The cache root: "" for ``__pycache__`` beside each source file, None when not caching.
+CACHE_ROOT = _root
+if _warning is not None:
+    warnings.warn(_warning, KernelCacheWarning, stacklevel=2)
+_OURS = tuple(os.path.join(os.path.realpath(d), "") for d in _PACKAGE_DIRS)
+
+
+class ProjectCacheLocator(caching._CacheLocator):
+    """Numba cache locator for the kernels of :data:`PACKAGES` (others get numba's locators):
+    stamped with :data:`SOURCE_STAMP`, stored under :data:`CACHE_ROOT`."""
+
+    def __init__(self, py_func, py_file: str) -> None:
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        source_dir = os.path.dirname(os.path.realpath(py_file))
+        self._cache_path = os.path.join(source_dir, "__pycache__") if not CACHE_ROOT else _subdir(CACHE_ROOT,
+                                                                                                  source_dir)
+
+    def get_cache_path(self) -> str:
+        return self._cache_path
+
+    def get_source_stamp(self) -> _Stamp:
+        return _STAMP
+
+    def get_disambiguator(self) -> str:
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file: str):
+        if not CACHING or not os.path.realpath(py_file).startswith(_OURS):
+            return None
+        return cls(py_func, py_file)
+
+
+def install() -> None:
+    """Put :class:`ProjectCacheLocator` first in numba's list of locators (once)."""
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")  # the name before numba 0.61
+    classes = impl._locator_classes
+    # without an earlier instance of this class (from a reload of this module)
+    classes[:] = [ProjectCacheLocator] + [c for c in classes if not (c.__module__ == __name__ and
+                                                                       c.__name__ == ProjectCacheLocator.__name__)]
+    if getattr(config, "CACHE_LOCATOR_CLASSES", ""):
+        warnings.warn("NUMBA_CACHE_LOCATOR_CLASSES is set: numba then ignores fjm_gym's cache locator, and a kernel "
+                      "cached before an edit of a kernel it inlines from another file can be served stale",
+                      KernelCacheWarning, stacklevel=2)
+
+
+install()
