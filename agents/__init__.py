@@ -11,6 +11,6 @@ POLICIES = {"rbcfc": RBCFC, "cbc": CBC, "afcfc": AFCFC}
 
 def make_policy(name: str, env=None, **kwargs):
     """Build a reference policy by name (``rbcfc``, ``cbc``, ``afcfc``)."""
-    if name not in POLICIES:
+    if not isinstance(name, str) or name not in POLICIES:
         raise ValueError(f"unknown controller {name!r}; allowed: {sorted(POLICIES)}")
     return POLICIES[name](env, **kwargs)

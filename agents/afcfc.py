@@ -31,6 +31,7 @@ from agents.command_filter import command_filter_matrices
 from agents.compensation import compensation_matrices
 from agents.fuzzy import psi_squared_norm
 from agents.policy import ReferencePolicy
+from agents.presets import accepts_preset
 from agents.rbcfc import advance_filters_and_compensation, scf_output_step
 from agents.signals import (
     SIG_A1, SIG_A2, SIG_A3, SIG_E1, SIG_E2, SIG_E3, SIG_E4, SIG_THETA, SIG_V1, SIG_V2, SIG_V3,
@@ -45,6 +46,20 @@ C_L1, C_R, C_RBAR, C_THETA0, C_NMF, C_SPAN1, C_SIG1, C_SPAN2, C_SIG2, C_DT = ran
 C_SCF = 18
 C_COMP = C_SCF + 6
 C_SIZE = C_COMP + 28
+
+
+#: Upper bound of ``n_mf``: each control step evaluates 2·n_mf Gaussians.
+MAX_N_MF = 1000
+
+
+def _pair(name: str, value: object) -> tuple[float, float]:
+    """``value`` as a pair of real numbers (x1, x2), or an error naming ``name``."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        raise TypeError(f"{name} must be a pair (x1, x2) of numbers > 0, got {value!r}")
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.number)):
+            raise TypeError(f"{name} must be a pair (x1, x2) of numbers > 0, got {value!r}")
+    return float(value[0]), float(value[1])
 
 
 @njit
@@ -98,6 +113,8 @@ class AFCFC(ReferencePolicy):
     """Adaptive fuzzy command-filtered controller (53), reconstructed (see the module docstring).
 
     :param env: an FJM env (or wrapper): nominal parameters, ``dt`` and ``u_max`` come from it.
+    :param preset: a gain preset's name (:mod:`agents.presets`, e.g. ``"tuned-2Nm"``): its gains
+        replace the defaults below; gains given explicitly override the preset's.
     :param k1: gain (Section 5.2: 7).
     :param k2: gain (25).
     :param k3: gain (8).
@@ -116,21 +133,20 @@ class AFCFC(ReferencePolicy):
 
     kind = "afcfc"
 
+    @accepts_preset
     def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
                  omega_n: float = 1100.0, zeta: float = 0.8, l1: float = 1.0, r: float = 10.0,
                  r_bar: float = 0.1, theta0: float = 0.0, n_mf: int = 5, span=(1.0, 2.0), sigma=(0.5, 1.0),
                  B: float = 0.0, **model) -> None:
         super().__init__(env, **model)
         self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, l1=l1, r=r, r_bar=r_bar)
-        if isinstance(n_mf, bool) or not isinstance(n_mf, (int, np.integer)) or n_mf < 1:
-            raise ValueError(f"n_mf must be an integer >= 1, got {n_mf!r}")
-        span = tuple(float(v) for v in span)
-        sigma = tuple(float(v) for v in sigma)
-        if len(span) != 2 or len(sigma) != 2:
-            raise ValueError(f"span and sigma must be pairs (x1, x2), got {span!r}, {sigma!r}")
+        if isinstance(n_mf, bool) or not isinstance(n_mf, (int, np.integer)) or not 1 <= n_mf <= MAX_N_MF:
+            raise ValueError(f"n_mf must be an integer in [1, {MAX_N_MF}], got {n_mf!r}")
+        span, sigma = _pair("span", span), _pair("sigma", sigma)
         self._check_positive(span_x1=span[0], span_x2=span[1], sigma_x1=sigma[0], sigma_x2=sigma[1])
-        if not math.isfinite(theta0) or theta0 < 0 or not math.isfinite(B) or B < 0:
-            raise ValueError(f"theta0 and B must be finite and >= 0, got {theta0!r}, {B!r}")
+        for name, v in (("theta0", theta0), ("B", B)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, l1=l1, r=r, r_bar=r_bar,
                           theta0=theta0, n_mf=n_mf, span=span, sigma=sigma, B=B)
         p = self.nominal
@@ -143,3 +159,4 @@ class AFCFC(ReferencePolicy):
         c[C_SCF:C_SCF + 6] = command_filter_matrices(omega_n, zeta, self.dt)
         c[C_COMP:C_COMP + 28] = compensation_matrices((k1, k2, k3, k4), p.K / p.I, self.dt)
         self.constants = c
+        self._check_sampling()

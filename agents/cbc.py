@@ -13,6 +13,7 @@ import numpy as np
 
 from agents.cbc_laws import cbc_laws
 from agents.policy import ReferencePolicy
+from agents.presets import accepts_preset
 from agents.signals import (
     SIG_A1, SIG_A1D, SIG_A2, SIG_A2D, SIG_A3, SIG_A3D, SIG_E1, SIG_E2, SIG_E3, SIG_E4, apply_torque,
 )
@@ -45,6 +46,8 @@ class CBC(ReferencePolicy):
     """Conventional backstepping controller (52) with analytic virtual-control derivatives.
 
     :param env: an FJM env (or wrapper): nominal parameters, ``dt`` and ``u_max`` come from it.
+    :param preset: a gain preset's name (:mod:`agents.presets`, e.g. ``"tuned-2Nm"``): its gains
+        replace the defaults below; gains given explicitly override the preset's.
     :param k1: gain (Section 5.2: 7, as for all three controllers).
     :param k2: gain (25).
     :param k3: gain (8).
@@ -53,6 +56,7 @@ class CBC(ReferencePolicy):
 
     kind = "cbc"
 
+    @accepts_preset
     def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
                  **model) -> None:
         super().__init__(env, **model)
@@ -62,3 +66,4 @@ class CBC(ReferencePolicy):
         c[C_M:C_J + 1] = self.nominal.as_array()
         c[C_K1:C_K4 + 1] = k1, k2, k3, k4
         self.constants = c
+        self._check_sampling()

@@ -18,7 +18,10 @@ from agents.signals import N_SIGNALS, SIG_ACTION, SIGNALS
 from fjm_gym._jit import njit
 from fjm_gym.step_kernel import OUT_D1, OUT_D2, OUT_SIZE, env_step, measure, observe
 
-__all__ = ["run_closed_loop", "simulate", "Trajectory"]
+__all__ = ["run_closed_loop", "simulate", "Trajectory", "MAX_STEPS"]
+
+#: Longest episode :func:`simulate` records (10⁷ control steps: 1000 s at 10 kHz, 3.7 GB).
+MAX_STEPS = 10_000_000
 
 
 @njit
@@ -92,8 +95,19 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     :param seed: reset seed.
     :param n_steps: control steps (100 000 = 10 s at 10 kHz).
     :param options: reset options.
+    :returns: the :class:`Trajectory`; ``info["diverged_in"]`` is ``"controller"`` when the
+        controller's torque became non-finite (the episode ends as diverged there, where
+        ``policy.predict`` raises :class:`agents.policy.ControllerDivergedError`), ``"plant"``
+        when the state left ``state_bound``, None otherwise.
     """
-    base = env.unwrapped
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or not 1 <= n_steps <= MAX_STEPS:
+        raise ValueError(f"n_steps must be an integer >= 1 and <= {MAX_STEPS} (the recording takes 370 bytes per "
+                         f"step), got {n_steps!r}")
+    if not isinstance(policy, ReferencePolicy):
+        raise TypeError(f"policy must be a reference policy (RBCFC, CBC, AFCFC), got {type(policy).__name__}")
+    base = getattr(env, "unwrapped", env)
+    if not hasattr(base, "kernel_inputs"):
+        raise TypeError(f"env must be an FJM-v0 environment (or a wrapper of one), got {type(base).__name__}")
     base.reset(seed=seed, options=options)
     k = base.kernel_inputs()
     noise = base.draw_noise(n_steps + 1)
@@ -109,10 +123,13 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
                            k["dist_terms"], k["dist_scale"], k["ref_terms"], k["bound"], k["dt"], k["substeps"],
                            k["effort_weight"], noise, k["noise_std"], n_steps, rec_x, rec_ref, rec_d, rec_meas,
                            rec_u, rec_sig)
+    # What diverged: the controller (a non-finite torque, which predict() would raise as
+    # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.
+    diverged_in = None if done == n_steps else ("controller" if not np.all(np.isfinite(s[:N_SIGNALS])) else "plant")
     m = done + 1
     t = np.arange(m) * k["dt"]
     return Trajectory(
         controller=policy.kind, t=t, x=rec_x[:m], ref=rec_ref[:m], d=rec_d[:m], meas=rec_meas[:done],
         u=rec_u[:done], signals={name: rec_sig[:done, i] for i, name in enumerate(SIGNALS)},
-        diverged=done < n_steps, info={"params": base.true_params, "seed": seed},
+        diverged=done < n_steps, info={"params": base.true_params, "seed": seed, "diverged_in": diverged_in},
     )

@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
 import numpy as np
 
-from agents.signals import SIG_ACTION, SIGNALS, new_state
+from agents.signals import SIG_ACTION, SIGNALS, STATE_SIZE, new_state
 from fjm_gym.params import PAPER_PARAMS, FJMParams
 
-__all__ = ["ReferencePolicy"]
+__all__ = ["ReferencePolicy", "ControllerDivergedError"]
 
 OBS_SIZE = 9  # FJM-v0 observation: measured [q, q̇, θ, θ̇] then y_d … y_d⁽⁴⁾
+
+
+class ControllerDivergedError(RuntimeError):
+    """A reference controller's torque became non-finite from a finite observation."""
 
 
 class ReferencePolicy:
@@ -32,33 +37,79 @@ class ReferencePolicy:
     :param nominal: nominal model (overrides the env's).
     :param dt: control period in s (overrides the env's).
     :param u_max: torque of the action 1.0 in N·m (overrides the env's).
+    :param sampling_check: what to do when ``dt`` exceeds the controller's sampling limit
+        (:func:`agents.sampling.sampling_limit`, 1.25e-4 s for the RBCFC's Section 5 gains):
+        ``"warn"`` (default: a :class:`agents.sampling.SamplingWarning`), ``"error"``
+        (``ValueError``) or ``"ignore"``.
+
+    One controller drives one environment per row of the observation batch. To drive several
+    separate environments with one controller object, keep one state per environment as
+    stable-baselines3's recurrent policies do: ``state = policy.new_state(1)`` and then
+    ``action, state = policy.predict(obs, state=state)`` for each (the internal state is then
+    not used). Without ``state=`` the internal state continues from the last call, so a batch of
+    another size raises ``ValueError`` (call :meth:`reset` first) rather than silently restarting.
+
+    If the controller's torque becomes non-finite from a finite observation (its internal state
+    diverged: beyond its sampling limit, or driven out of range by the measurements), ``predict``
+    raises :class:`ControllerDivergedError` naming the controller, the signal and the likely
+    cause, instead of handing a NaN action to ``env.step``; the compiled loops
+    (:func:`agents.closed_loop.simulate`, :func:`agents.batch.run_batch`, FJMResidual-v0) end
+    that episode as diverged.
     """
 
     kind: str = ""
 
     def __init__(self, env: Any = None, *, nominal: FJMParams | dict | None = None,
-                 dt: float | None = None, u_max: float | None = None) -> None:
-        base = env.unwrapped if env is not None else None
+                 dt: float | None = None, u_max: float | None = None, sampling_check: str = "warn") -> None:
+        base = getattr(env, "unwrapped", env) if env is not None else None
         if base is not None and not all(hasattr(base, a) for a in ("nominal_params", "dt", "u_max")):
             raise TypeError(f"env must be an FJM-v0 environment (or a wrapper of one), got {type(base).__name__}")
+        from agents.sampling import SAMPLING_CHECKS
+
+        if not isinstance(sampling_check, str) or sampling_check not in SAMPLING_CHECKS:
+            raise ValueError(f"sampling_check must be one of {SAMPLING_CHECKS}, got {sampling_check!r}")
+        self.sampling_check = sampling_check
         self.nominal: FJMParams = (
             FJMParams.coerce(nominal, "nominal") if nominal is not None
             else (base.nominal_params if base is not None else PAPER_PARAMS)
         )
-        self.dt = float(dt if dt is not None else (base.dt if base is not None else 1e-4))
-        self.u_max = float(u_max if u_max is not None else (base.u_max if base is not None else 2.0e4))
-        self._check_positive(dt=self.dt, u_max=self.u_max)
-        from agents import controller_kernels  # imported here: it imports every controller module
-
-        self._kernels = controller_kernels
-        self.kind_id = controller_kernels.KIND_IDS[self.kind]
+        dt = dt if dt is not None else (base.dt if base is not None else 1e-4)
+        u_max = u_max if u_max is not None else (base.u_max if base is not None else 2.0e4)
+        self._check_positive(dt=dt, u_max=u_max)
+        self.dt = float(dt)
+        self.u_max = float(u_max)
+        self.kind_id = self._kernels.KIND_IDS[self.kind]
         self.constants = np.zeros(0)
         self._state: np.ndarray | None = None
+
+    @property
+    def _kernels(self):
+        """:mod:`agents.controller_kernels`, imported at use: it imports every controller module, and
+        a module is not kept as an attribute because it cannot be copied or pickled."""
+        from agents import controller_kernels
+
+        return controller_kernels
+
+    def __copy__(self) -> ReferencePolicy:
+        """An independent controller in the same state, as :func:`copy.deepcopy` makes: a shallow
+        copy would share the state array that ``predict`` advances."""
+        return copy.deepcopy(self)
+
+    def _check_sampling(self) -> None:
+        """Called by each controller once its constants are built (see ``sampling_check``)."""
+        from agents.sampling import check_sampling
+
+        check_sampling(self, self.sampling_check, stacklevel=5)  # the caller of RBCFC(...)
 
     @staticmethod
     def _check_positive(**values: float) -> None:
         for name, v in values.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v) or v <= 0:
+            ok = not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating))
+            try:
+                ok = ok and math.isfinite(v) and v > 0
+            except OverflowError:  # an int beyond float64
+                ok = False
+            if not ok:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
 
     def reset(self) -> None:
@@ -70,26 +121,73 @@ class ReferencePolicy:
         return new_state(n)
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:
-        obs = np.asarray(observation, dtype=np.float64)
+                deterministic: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """The action for ``observation`` ((9,) or (n_envs, 9)), stable-baselines3's signature.
+
+        :param state: None (use and advance the controller's internal state; returns ``None``
+            as the state, like a non-recurrent SB3 policy) or an array ``(n_envs, STATE_SIZE)``
+            from :meth:`new_state` or a previous call (advanced and returned, like a recurrent
+            SB3 policy's; the internal state is not touched).
+        :param episode_start: bools, one per environment: restart those rows' controllers.
+        :raises ValueError: bad shapes or non-finite observations; without ``state``, a batch
+            size other than the one the internal state was started with.
+        :raises TypeError: an observation or state that is not an array of real numbers.
+        :raises ControllerDivergedError: the controller's torque became non-finite.
+        """
+        raw = observation if isinstance(observation, np.ndarray) else np.asarray(observation)
+        if raw.dtype.kind not in "fiu":
+            raise TypeError(f"observation must be an array of real numbers, got dtype {raw.dtype}")
+        obs = raw.astype(np.float64, copy=False)
         single = obs.ndim == 1
         if obs.shape[-1:] != (OBS_SIZE,) or obs.ndim > 2:
             raise ValueError(f"observation must have shape (9,) or (n_envs, 9), got {obs.shape}")
-        obs = obs.reshape(-1, OBS_SIZE)
+        obs = np.ascontiguousarray(obs.reshape(-1, OBS_SIZE))
         if not np.all(np.isfinite(obs)):
             raise ValueError("observation must be finite")
         n = obs.shape[0]
-        if self._state is None or self._state.shape[0] != n:
-            self._state = new_state(n)
+        if state is not None:
+            states = np.array(state, dtype=np.float64)  # a copy: the caller's array stays as it was
+            if states.ndim == 1:
+                states = states.reshape(1, -1)
+            if states.shape != (n, STATE_SIZE):
+                raise ValueError(f"state must have shape ({n}, {STATE_SIZE}) (from new_state({n}) or a previous "
+                                 f"predict), got {np.shape(state)}")
+        else:
+            if self._state is not None and self._state.shape[0] != n:
+                raise ValueError(
+                    f"this {type(self).__name__} is running {self._state.shape[0]} environment(s), got a batch of {n}: "
+                    f"call reset() first, or keep one state per environment with state=")
+            if self._state is None:
+                self._state = new_state(n)
+            states = self._state
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.shape[0] != n:
                 raise ValueError(f"episode_start must have {n} entries, got {starts.shape[0]}")
             if starts.any():
-                self._state[starts] = new_state(int(starts.sum()))
+                states[starts] = new_state(int(starts.sum()))
         actions = np.empty((n, 1), dtype=np.float32)
-        self._kernels.act_batch(self.kind_id, self._state, self.constants, obs, self.u_max, actions)
-        return (actions[0] if single else actions), None
+        self._kernels.act_batch(self.kind_id, states, self.constants, obs, self.u_max, actions)
+        if not np.all(np.isfinite(actions)):
+            self._raise_diverged(int(np.flatnonzero(~np.isfinite(actions[:, 0]))[0]), states)
+        action = actions[0] if single else actions
+        return action, (None if state is None else states)
+
+    def _raise_diverged(self, row: int, states: np.ndarray) -> None:
+        """Raise :class:`ControllerDivergedError` for environment ``row``, naming what diverged."""
+        bad = [name for i, name in enumerate(SIGNALS) if not math.isfinite(states[row, i])]
+        from agents.sampling import sampled_spectral_radius, sampling_limit
+
+        if sampled_spectral_radius(self) >= 1.0:
+            cause = (f"its control period dt={self.dt:g} s exceeds its sampling limit "
+                     f"{sampling_limit(self):.4g} s (agents.sampling)")
+        else:
+            cause = ("dt is within its sampling limit, so the measurements drove its internal state out of range "
+                     "(too much measurement noise, or a state far outside what the gains can handle)")
+        raise ControllerDivergedError(
+            f"{type(self).__name__} produced a non-finite torque from a finite observation (environment {row}; "
+            f"non-finite signals: {', '.join(bad) or 'none'}): its closed loop diverged because {cause}. "
+            f"Call reset() (or pass episode_start) before using it again.")
 
     @property
     def signals(self) -> dict[str, float]:

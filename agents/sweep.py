@@ -14,6 +14,10 @@ Parameters (each a comma-separated list of values, or ``low:high`` for a uniform
 * ``--dist-freq``: frequency (Hz) of the disturbance's sinusoids (eq. (51): 1 Hz);
 * ``--noise``: standard deviation of the measurement noise on the four states.
 
+A sweep of more than 10 000 episodes (``MAX_EPISODES``) is refused, with its size, unless
+``--yes`` or a larger ``--max-episodes`` is given; an empty entry in a list (``1,,2``,
+``--controllers ,``) is an error.
+
 The controllers keep the nominal (paper's) model: only the true plant changes. Episodes run on
 all local cores (threads over the compiled kernel), or as Ray tasks on an existing cluster with
 ``--ray-address`` (``pip install "fjm-gym[ray]"``; every node needs fjm-gym installed).
@@ -47,6 +51,12 @@ PARAMETERS: dict[str, tuple[str, float]] = {
     "disturbance_frequency": ("--dist-freq", 1.0),
     "noise_std": ("--noise", 0.0),
 }
+#: Sweeps of more episodes are refused unless ``--yes`` or a larger ``--max-episodes`` is given
+#: (10 000 episodes of 10 s are 10⁹ control steps, minutes on a workstation; a typo in a grid
+#: multiplies that quickly).
+MAX_EPISODES = 10_000
+#: Longest episode (s) a sweep runs: 10⁷ control steps at 10 kHz.
+MAX_DURATION = 1000.0
 BASE_SCENARIOS = ("paper", "paper-noise", "saturation")  # those without per-reset randomisation
 CONTROLLERS = ("rbcfc", "cbc", "afcfc")
 
@@ -59,8 +69,11 @@ def parse_values(text: str, name: str) -> list[float] | tuple[float, float]:
             if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
                 raise ValueError
             return (lo, hi)
-        values = [float(v) for v in text.split(",") if v.strip()]
-        if not values or not all(math.isfinite(v) for v in values):
+        parts = [v.strip() for v in text.split(",")]
+        if not all(parts):  # "1,,2" or "1," is a typo, not the list [1, 2]
+            raise ValueError
+        values = [float(v) for v in parts]
+        if not all(math.isfinite(v) for v in values):
             raise ValueError
         return values
     except ValueError:
@@ -276,6 +289,9 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--workers", type=int, default=None, help="local threads (default: all cores)")
     parser.add_argument("--ray-address", default=None, help="address of an existing Ray cluster ('auto', 'ray://…')")
     parser.add_argument("--ray-chunk", type=int, default=50, help="episodes per Ray task (default 50)")
+    parser.add_argument("--max-episodes", type=int, default=MAX_EPISODES,
+                        help=f"refuse a sweep of more episodes than this (default {MAX_EPISODES})")
+    parser.add_argument("--yes", action="store_true", help="run a sweep of any size (no --max-episodes limit)")
     return parser.parse_args(argv)
 
 
@@ -286,11 +302,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                   for n in PARAMETERS if getattr(args, n) is not None}
         if args.seeds < 1 or args.sample < 0 or args.ray_chunk < 1:
             raise ValueError("--seeds and --ray-chunk must be >= 1 and --sample >= 0")
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            raise ValueError(f"--duration must be > 0 s, got {args.duration}")
+        if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION):
+            raise ValueError(f"--duration must be > 0 s and <= {MAX_DURATION:g} s, got {args.duration}")
         if args.workers is not None and args.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+        controllers = [c.strip() for c in args.controllers.split(",")]
+        if not all(controllers):
+            raise ValueError(f"--controllers must be a comma-separated list of {CONTROLLERS}, got {args.controllers!r}")
+        if args.max_episodes < 1:
+            raise ValueError(f"--max-episodes must be >= 1, got {args.max_episodes}")
+        n_points = args.sample or math.prod(len(v) for v in values.values() if isinstance(v, list))
+        n_episodes = n_points * len(controllers) * args.seeds
+        if n_episodes > args.max_episodes and not args.yes:
+            raise ValueError(f"this sweep has {n_points} points × {len(controllers)} controllers × {args.seeds} seeds = "
+                             f"{n_episodes} episodes, more than --max-episodes {args.max_episodes}; pass --yes or a "
+                             f"larger --max-episodes to run it")
         points = sweep_points(values, args.sample, args.sample_seed)
         swept = [n for n in PARAMETERS if n in values]
         episodes = build_episodes(points, controllers, range(args.seeds), args.scenario, swept)

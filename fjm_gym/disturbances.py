@@ -85,10 +85,18 @@ _RANDOM_KEYS = {
 }
 
 
+#: Upper bound of the number of terms a spec or a random family may have (``n_sines``, a
+#: reference's ``n``): every term is evaluated at every RK4 stage.
+MAX_TERMS = 1000
+
+
 def _number(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise TypeError(f"{where} must be a real number, got {value!r}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:
+        raise ValueError(f"{where} must be finite, got {value!r}") from None
     if not math.isfinite(value):
         raise ValueError(f"{where} must be finite, got {value!r}")
     return value
@@ -96,6 +104,27 @@ def _number(value: Any, where: str) -> float:
 
 def is_random_disturbance(spec: Any) -> bool:
     return isinstance(spec, Mapping) and spec.get("kind") == "random"
+
+
+def _range(value: Any, where: str, low_bound: float | None = None) -> tuple[float, float]:
+    """``value`` as a pair ``(low, high)`` of finite numbers with ``low <= high`` (and
+    ``low >= low_bound`` when given), or an error naming ``where``."""
+    bound = "" if low_bound is None else f"{low_bound:g} <= "
+    what = f"{where} must be (low, high) with {bound}low <= high, got {value!r}"
+    if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
+        raise TypeError(what)
+    lo, hi = (_number(v, where) for v in value)
+    if lo > hi or (low_bound is not None and lo < low_bound):
+        raise ValueError(what)
+    return lo, hi
+
+
+def _seed(value: Any, where: str) -> int | None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer))):
+        raise TypeError(f"{where} must be an int or None (an int >= 0), got {value!r}")
+    if value is not None and value < 0:
+        raise ValueError(f"{where} must be an int or None (an int >= 0), got {value!r}")
+    return None if value is None else int(value)
 
 
 def _check_keys(spec: Mapping, allowed: Sequence[str], where: str) -> None:
@@ -161,6 +190,8 @@ def compile_disturbance(spec: Any, name: str = "disturbance") -> tuple[np.ndarra
             terms = [terms]
         if not isinstance(terms, Sequence) or isinstance(terms, str):
             raise TypeError(f"{name}[{key!r}] must be a list of term dicts, got {terms!r}")
+        if len(terms) > MAX_TERMS:
+            raise ValueError(f"{name}[{key!r}] may have at most {MAX_TERMS} terms, got {len(terms)}")
         rows += [_term_row(channel, term, f"{name}[{key!r}][{i}]") for i, term in enumerate(terms)]
     scale = _number(spec.get("scale", 1.0), f"{name}['scale']")
     table = np.array(rows, dtype=np.float64).reshape(-1, 5)
@@ -171,18 +202,17 @@ def check_random_disturbance(spec: Mapping, name: str = "disturbance") -> dict[s
     """Validate a random-family spec and fill in defaults."""
     _check_keys(spec, list(_RANDOM_KEYS), f"{name} (kind 'random')")
     full = {**_RANDOM_KEYS, **spec}
-    if not isinstance(full["n_sines"], (int, np.integer)) or full["n_sines"] < 0:
-        raise ValueError(f"{name}['n_sines'] must be an integer >= 0, got {full['n_sines']!r}")
-    for key in ("frequency", "velocity_gain", "cos_velocity_gain"):
-        lo, hi = (_number(v, f"{name}[{key!r}]") for v in full[key])
-        if lo > hi:
-            raise ValueError(f"{name}[{key!r}] must be (low, high) with low <= high, got {full[key]!r}")
-    if full["frequency"][0] < 0:
-        raise ValueError(f"{name}['frequency'] must be >= 0 Hz")
-    for key in ("w1_amplitude", "w2_amplitude", "scale"):
-        _number(full[key], f"{name}[{key!r}]")
-    if full["seed"] is not None and not isinstance(full["seed"], (int, np.integer)):
-        raise TypeError(f"{name}['seed'] must be an int or None, got {full['seed']!r}")
+    n = full["n_sines"]
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 0 <= n <= MAX_TERMS:
+        raise ValueError(f"{name}['n_sines'] must be an integer >= 0 and <= {MAX_TERMS}, got {n!r}")
+    full["frequency"] = _range(full["frequency"], f"{name}['frequency']", low_bound=0.0)
+    for key in ("velocity_gain", "cos_velocity_gain"):
+        full[key] = _range(full[key], f"{name}[{key!r}]")
+    for key in ("w1_amplitude", "w2_amplitude"):
+        if _number(full[key], f"{name}[{key!r}]") < 0:
+            raise ValueError(f"{name}[{key!r}] must be >= 0 N·m (the upper bound of the amplitudes), got {full[key]!r}")
+    _number(full["scale"], f"{name}['scale']")
+    _seed(full["seed"], f"{name}['seed']")
     return full
 
 

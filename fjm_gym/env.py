@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -21,7 +23,7 @@ from fjm_gym.step_kernel import (
     STEP_DIVERGED, STEP_NEED_NOISE, episode_size, packed_observe, packed_step,
 )
 
-__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float"]
+__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array"]
 
 #: Observation bounds of ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾``; a reference exceeding them is refused.
 REFERENCE_BOUND = np.array([1e2, 1e3, 1e4, 1e5, 1e6])
@@ -29,30 +31,72 @@ _NOISE_BLOCK = NOISE_BLOCK  # noise samples are drawn from the env's RNG this ma
 _F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)  # action dtypes the compiled step reads directly
 
 
+def _real_array(value: Any, name: str, shape_hint: str) -> np.ndarray:
+    """``value`` as a float64 array, or ``TypeError`` (not real numbers) / ``ValueError``
+    (too large for float64) naming ``name``. Accepts numpy arrays, numbers, nested sequences and
+    anything with ``__array__`` of a real dtype (e.g. a CPU torch tensor); refuses bools,
+    strings, bytes, complex numbers, None and other objects, which numpy would convert."""
+    what = f"{name} must be a real number or an array {shape_hint} of real numbers"
+    if value is None or isinstance(value, (str, bytes, bool, np.bool_, complex, np.complexfloating)):
+        raise TypeError(f"{what}, got {value!r}")
+    try:
+        raw = value if isinstance(value, np.ndarray) else np.asarray(value)
+    except OverflowError:
+        raise ValueError(f"{name} must be finite, in [-1, 1] (it is clipped to it); got {value!r}") from None
+    except Exception as exc:  # e.g. a ragged list, a tensor that requires grad
+        raise TypeError(f"{what}, got {value!r} ({exc})") from None
+    kind = raw.dtype.kind
+    if kind == "O":  # Python objects: accept only real numbers (ints may exceed float64)
+        flat = raw.ravel().tolist()
+        if any(v is None or isinstance(v, (str, bytes, bool, np.bool_, complex, np.complexfloating))
+               or not isinstance(v, (int, float, np.integer, np.floating)) for v in flat):
+            raise TypeError(f"{what}, got {value!r}")
+        try:
+            return raw.astype(np.float64)
+        except OverflowError:
+            raise ValueError(f"{name} must be finite, in [-1, 1] (it is clipped to it); got {value!r}") from None
+    if kind not in "fiu":
+        raise TypeError(f"{what}, got {value!r} (dtype {raw.dtype})")
+    return raw.astype(np.float64, copy=False)
+
+
 def action_to_float(action: Any) -> float:
     """Validate one normalised action and return it as a float in [-1, 1] (clipped).
 
     :param action: a real number or an array of one real number (shape (1,) or any shape of
-        size 1), e.g. ``action_space.sample()``.
-    :raises TypeError: if it is not a real number (a string, None, a complex number, an object).
-    :raises ValueError: if it has more than one element or is NaN or infinite.
+        size 1), e.g. ``action_space.sample()``; also a CPU tensor or anything with
+        ``__array__`` of a real dtype.
+    :raises TypeError: if it is not a real number (a bool, a string, None, a complex number, an
+        object).
+    :raises ValueError: if it has more than one element, is NaN or infinite, or is too large
+        for a float64 (e.g. ``10**400``).
     """
     if action.__class__ is np.ndarray and action.shape == (1,) and action.dtype.kind in "fiu":
         a = float(action[0])
     else:
-        kind = getattr(action, "dtype", np.dtype(object)).kind
-        if action is None or isinstance(action, (str, bytes)) or kind in "USc" or np.iscomplexobj(action):
-            raise TypeError(f"action must be a real number or an array of shape (1,), got {action!r}")
-        try:
-            arr = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"action must be a real number or an array of shape (1,), got {action!r}") from exc
+        arr = _real_array(action, "action", "of shape (1,)")
         if arr.size != 1:
             raise ValueError(f"action must have shape (1,) (one normalised torque), got shape {arr.shape}")
         a = float(arr.reshape(()))
     if not math.isfinite(a):
         raise ValueError(f"action must be finite, in [-1, 1]; got {a}")
     return -1.0 if a < -1.0 else (1.0 if a > 1.0 else a)
+
+
+def actions_to_array(actions: Any, num_envs: int) -> np.ndarray:
+    """Validate the actions of ``num_envs`` copies (shape ``(num_envs, 1)`` or ``(num_envs,)``)
+    and return them as a float64 array of shape ``(num_envs,)``, by the rules of
+    :func:`action_to_float` (the vector env's counterpart; NaN and infinity are checked by the
+    step kernel, only for the copies stepped)."""
+    if actions.__class__ is np.ndarray and actions.dtype.kind in "f":
+        a = actions.astype(np.float64, copy=False)
+    else:
+        a = _real_array(actions, "actions", f"of shape ({num_envs}, 1)")
+    if a.shape != (num_envs,):
+        if a.shape != (num_envs, 1):
+            raise ValueError(f"actions must have shape ({num_envs}, 1) or ({num_envs},), got {a.shape}")
+        a = a.reshape(num_envs)
+    return np.ascontiguousarray(a)
 
 
 class FJMEnv(gym.Env):
@@ -80,8 +124,9 @@ class FJMEnv(gym.Env):
 
     ``Box(-1, 1, (1,), float32)``: the motor torque ``u = action · u_max`` (N·m). Actions
     outside [-1, 1] are clipped. Any real number or array of one (shape ``(1,)`` or any shape
-    of size 1) is accepted; NaN, infinite or several values raise ``ValueError``, anything that
-    is not a real number (a string, None, a complex number) ``TypeError``. ``u_max`` is
+    of size 1) is accepted (also a CPU tensor); NaN, infinite, beyond float64 (``10**400``) or
+    several values raise ``ValueError``, anything that is not a real number (a bool, a string,
+    None, a complex number) ``TypeError``; the vector env applies the same rules. ``u_max`` is
     2e4 N·m by default, large enough that the paper's controllers, which ask for torques of
     order 10³ N·m in the first milliseconds, are never clipped (NOTES.md §15); the
     ``saturation`` scenario sets 5 N·m.
@@ -149,10 +194,19 @@ class FJMEnv(gym.Env):
     Every field of :class:`fjm_gym.scenarios.FJMConfig` can be overridden by keyword (``params``,
     ``nominal_params``, ``disturbance``, ``d2_reading``, ``reference``, ``noise_std``, ``dt``,
     ``substeps``, ``x0``, ``x0_spread``, ``u_max``, ``effort_weight``, ``load_mass_ratio``,
-    ``param_spread``, ``state_bound``); an unknown keyword, scenario or spec key raises
-    ``ValueError``. ``render_mode`` is ``"rgb_array"`` (400×400×3 uint8 frames: the link red, the
+    ``param_spread``, ``state_bound``); an unknown keyword, scenario or spec key, or a value out
+    of range (``substeps`` ≤ 10 000, at most 1000 terms in a spec) raises ``ValueError``, a value of
+    the wrong type (a bool or a string for a number) ``TypeError``, naming the argument. ``render_mode`` is ``"rgb_array"`` (400×400×3 uint8 frames: the link red, the
     reference green, the motor disc with a mark at θ) or ``"human"``; pygame is imported only
     when rendering.
+
+    ## Copies
+
+    ``copy.deepcopy``, ``copy.copy``, ``pickle`` and ``cloudpickle`` give an independent env in
+    the same state (plant, time, tables, RNG and its noise stream; through ``gym.make`` also the
+    wrappers' step count): it continues bit for bit like the original, also after a reset with a
+    seed. A copy of an env that has rendered draws with a renderer of its own, made at its first
+    ``render`` (``"human"``: pygame's one window per process, reopened if another env closed it).
 
     ## Version History
 
@@ -181,7 +235,9 @@ class FJMEnv(gym.Env):
 
         # Everything the compiled step reads or advances, in one vector (step_kernel.EP_*): one
         # array argument instead of a dozen is what makes a step cheap. The tables are added by
-        # _configure_episode, which also reallocates it if their sizes change.
+        # _configure_episode, which also reallocates it if their sizes change. No attribute holds
+        # a view into it: a copy (deepcopy, pickle) copies every array on its own, and a view would
+        # then belong to another array than the one the copy's kernel advances.
         self._ep = np.zeros(episode_size(0, 0))
         self._ep[EP_DT] = cfg.dt
         self._ep[EP_N_SUB] = cfg.substeps
@@ -263,12 +319,10 @@ class FJMEnv(gym.Env):
         start = EP_NOISE.stop
         ep[start:start + 5 * n_dist] = self._dist_terms.ravel()
         ep[start + 5 * n_dist:size] = self._ref_terms.ravel()
-        # views: the kernel advances the state and refreshes out in place
-        self._x = ep[EP_X]
-        self._out = ep[EP_OUT]
-        self._noise = ep[EP_NOISE].reshape(_NOISE_BLOCK, 4)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(f"options must be a dict (keys 'x0', 'x0_spread') or None, got {options!r}")
         super().reset(seed=seed)
         self._noise_tail = None  # draw_noise() starts the stream anew
         options = {} if options is None else dict(options)
@@ -287,13 +341,12 @@ class FJMEnv(gym.Env):
         if np.any(np.abs(x0) >= self._bound):
             raise ValueError(f"initial state {x0.tolist()} lies outside state_bound {self._bound.tolist()}")
         self._ep[EP_X] = x0
-        self._x = self._ep[EP_X]
         self._k = 0
         if self._noisy:
             self._new_noise_block()
         obs = np.empty(9)
         packed_observe(self._ep, 0, obs)
-        out = self._out
+        out = self._ep[EP_OUT]
         info = {
             "time": 0.0, "state": out[0:4].copy(), "reference": out[4:9].copy(), "torque": 0.0,
             "d1": float(out[OUT_D1]), "d2": float(out[OUT_D2]), "diverged": False, "params": self.true_params,
@@ -304,7 +357,7 @@ class FJMEnv(gym.Env):
 
     # -- stepping ------------------------------------------------------------------------------
     def _new_noise_block(self) -> None:
-        self._noise[...] = self.np_random.standard_normal((_NOISE_BLOCK, 4))
+        self._ep[EP_NOISE] = self.np_random.standard_normal((_NOISE_BLOCK, 4)).ravel()  # row by row
         self._ep[EP_NOISE_I] = 0
 
     def step(self, action):
@@ -342,7 +395,7 @@ class FJMEnv(gym.Env):
         """
         cfg = self.config
         return {
-            "x": self._x.copy(), "p": self._p, "w2_in": self._w2_in, "dist_terms": self._dist_terms,
+            "x": self._ep[EP_X].copy(), "p": self._p, "w2_in": self._w2_in, "dist_terms": self._dist_terms,
             "dist_scale": self._dist_scale, "ref_terms": self._ref_terms, "bound": self._bound, "dt": self.dt,
             "substeps": cfg.substeps, "effort_weight": cfg.effort_weight, "u_max": self.u_max,
             "noise_std": self._noise_std.copy(), "step": self._k,
@@ -362,7 +415,7 @@ class FJMEnv(gym.Env):
         if self._noise_tail is None:
             if self._k != 0 or self._ep[EP_NOISE_I] != 1:
                 raise RuntimeError("the first draw_noise() of an episode must come right after reset()")
-            self._noise_tail = self._noise.copy()
+            self._noise_tail = self._ep[EP_NOISE].reshape(_NOISE_BLOCK, 4).copy()
             self._ep[EP_NOISE_I] = _NOISE_BLOCK  # the env's own stream has been handed out
         blocks = [self._noise_tail]
         have = blocks[0].shape[0]
@@ -386,7 +439,7 @@ class FJMEnv(gym.Env):
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self):
-        return self.render_state(self._x, self._k)
+        return self.render_state(self._ep[EP_X], self._k)
 
     def render_state(self, x: np.ndarray, k: int):
         """Draw the true state ``x`` at control step ``k`` of this episode (for
@@ -406,3 +459,16 @@ class FJMEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    # -- copies --------------------------------------------------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the renderer (a pygame surface or window, which cannot be copied): a
+        copy or an unpickled env makes a renderer of its own at its first ``render``."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    def __copy__(self) -> FJMEnv:
+        """An independent env in the same state, as :func:`copy.deepcopy` makes: a shallow copy
+        would share the episode vector ``step`` advances, and two envs would drive one plant."""
+        return copy.deepcopy(self)

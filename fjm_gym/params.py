@@ -61,7 +61,10 @@ class FJMParams:
         if isinstance(value, FJMParams):
             return value
         if isinstance(value, dict):
-            return PAPER_PARAMS.replace(**value)
+            try:
+                return PAPER_PARAMS.replace(**value)
+            except (TypeError, ValueError) as exc:  # say which argument: params or nominal_params
+                raise type(exc)(f"{name}: {exc}") from None
         raise TypeError(f"{name} must be an FJMParams, a dict of its fields, or None; got {type(value).__name__}")
 
 

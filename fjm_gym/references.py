@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from fjm_gym._jit import njit_inline
-from fjm_gym.disturbances import _check_keys, _number
+from fjm_gym.disturbances import MAX_TERMS, _check_keys, _number, _range, _seed
 
 __all__ = [
     "REFERENCE_PRESETS",
@@ -54,6 +54,14 @@ _KEYS = {
     "random-multisine": {"kind": _REQUIRED, "n": 3, "amplitude": 0.5, "frequency": (0.05, 0.5), "seed": None},
     "quintic-step": {"kind": _REQUIRED, "initial": 0.0, "final": _REQUIRED, "start": _REQUIRED, "duration": _REQUIRED},
 }
+
+
+def _numbers(value: Any, where: str) -> np.ndarray:
+    """A number or a list of real numbers as a 1-D float64 array (numpy would read "1" or True)."""
+    items = list(value) if isinstance(value, (list, tuple, np.ndarray)) else [value]
+    for v in items:
+        _number(v, where)
+    return np.atleast_1d(np.asarray(value, dtype=np.float64))
 
 
 def is_random_reference(spec: Any) -> bool:
@@ -81,14 +89,15 @@ def draw_random_reference(spec: Any, rng: np.random.Generator, name: str = "refe
     """Draw one random multi-sine as an explicit ``multisine`` spec."""
     spec = {**_KEYS["random-multisine"], **_resolve(spec, name)}
     n = spec["n"]
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"{name}['n'] must be an integer >= 1, got {n!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= MAX_TERMS:
+        raise ValueError(f"{name}['n'] must be an integer >= 1 and <= {MAX_TERMS}, got {n!r}")
     amp = _number(spec["amplitude"], f"{name}['amplitude']")
-    f_lo, f_hi = (_number(v, f"{name}['frequency']") for v in spec["frequency"])
-    if not 0 <= f_lo <= f_hi:
-        raise ValueError(f"{name}['frequency'] must be (low, high) with 0 <= low <= high, got {spec['frequency']!r}")
-    if spec["seed"] is not None:
-        rng = np.random.default_rng(int(spec["seed"]))
+    if amp < 0:
+        raise ValueError(f"{name}['amplitude'] must be >= 0 rad (the sum of the amplitudes' upper bounds), got {amp!r}")
+    f_lo, f_hi = _range(spec["frequency"], f"{name}['frequency']", low_bound=0.0)
+    seed = _seed(spec["seed"], f"{name}['seed']")
+    if seed is not None:
+        rng = np.random.default_rng(seed)
     return {
         "kind": "multisine",
         "amplitudes": rng.uniform(0.0, amp / n, size=n).tolist(),
@@ -112,12 +121,14 @@ def compile_reference(spec: Any, name: str = "reference") -> np.ndarray:
                      _number(spec.get("phase", 0.0), f"{name}['phase']")])
         rows.append([REF_CONSTANT, _number(spec.get("offset", 0.0), f"{name}['offset']"), 0.0, 0.0])
     elif kind == "multisine":
-        amps = np.atleast_1d(np.asarray(spec["amplitudes"], dtype=np.float64))
-        freqs = np.atleast_1d(np.asarray(spec["frequencies"], dtype=np.float64))
+        amps = _numbers(spec["amplitudes"], f"{name}['amplitudes']")
+        freqs = _numbers(spec["frequencies"], f"{name}['frequencies']")
         phases = spec.get("phases")
-        phases = np.zeros_like(amps) if phases is None else np.atleast_1d(np.asarray(phases, dtype=np.float64))
+        phases = np.zeros_like(amps) if phases is None else _numbers(phases, f"{name}['phases']")
         if amps.ndim != 1 or amps.shape != freqs.shape or amps.shape != phases.shape:
             raise ValueError(f"{name}: 'amplitudes', 'frequencies' and 'phases' must be 1-D of equal length")
+        if amps.shape[0] > MAX_TERMS:
+            raise ValueError(f"{name}: at most {MAX_TERMS} sinusoids, got {amps.shape[0]}")
         if not (np.all(np.isfinite(amps)) and np.all(np.isfinite(freqs)) and np.all(np.isfinite(phases))):
             raise ValueError(f"{name}: amplitudes, frequencies and phases must be finite")
         if np.any(freqs < 0):

@@ -22,7 +22,15 @@ from fjm_gym.dynamics import D2_READINGS
 from fjm_gym.params import PAPER_PARAMS, FJMParams
 from fjm_gym.references import compile_reference, draw_random_reference, is_random_reference
 
-__all__ = ["FJMConfig", "SCENARIOS", "make_config", "scenario_names"]
+__all__ = ["FJMConfig", "SCENARIOS", "MAX_SUBSTEPS", "make_config", "scenario_names"]
+
+
+def _finite(value: Any) -> bool:
+    """``math.isfinite`` that calls an int beyond float64 (``10**400``) not finite."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 @dataclass(frozen=True)
@@ -40,7 +48,7 @@ class FJMConfig:
     :param noise_std: standard deviation of the Gaussian measurement noise on
         ``[q, q̇, θ, θ̇]`` (rad, rad/s): a number for all four or four numbers.
     :param dt: control period (s); the paper's gains need ``dt ≤ 1.25e-4`` (NOTES.md §14).
-    :param substeps: RK4 sub-steps per control period (torque held).
+    :param substeps: RK4 sub-steps per control period (torque held), 1 … :data:`MAX_SUBSTEPS`.
     :param x0: initial true state ``[q, q̇, θ, θ̇]``.
     :param x0_spread: half-width of a uniform perturbation of ``x0`` drawn at every reset.
     :param u_max: torque (N·m) that the action 1.0 stands for; the action is clipped to [-1, 1],
@@ -80,13 +88,15 @@ class FJMConfig:
             raise ValueError(f"d2_reading must be one of {D2_READINGS}, got {self.d2_reading!r}")
         for name in ("dt", "u_max"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
                 raise TypeError(f"{name} must be a real number, got {value!r}")
-            if not math.isfinite(value) or value <= 0:
+            if not _finite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
             set_(name, float(value))
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        if (isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer))
+                or not 1 <= self.substeps <= MAX_SUBSTEPS):
+            raise ValueError(f"substeps must be an integer >= 1 and <= {MAX_SUBSTEPS}, got {self.substeps!r}")
+        set_("substeps", int(self.substeps))
         set_("noise_std", tuple(self._vector("noise_std", self.noise_std, nonneg=True)))
         set_("x0", tuple(self._vector("x0", self.x0, nonneg=False, broadcast=False)))
         set_("x0_spread", tuple(self._vector("x0_spread", self.x0_spread, nonneg=True)))
@@ -98,15 +108,23 @@ class FJMConfig:
             raise ValueError(f"x0 ± x0_spread must lie inside state_bound {tuple(bound)}, got x0={self.x0}")
         for name in ("effort_weight", "param_spread"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value) or value < 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise TypeError(f"{name} must be a finite number >= 0, got {value!r}")
+            if not _finite(value) or value < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
             set_(name, float(value))
         if self.param_spread >= 1:
             raise ValueError(f"param_spread must be < 1 (parameters stay positive), got {self.param_spread}")
         if self.load_mass_ratio is not None:
-            lo, hi = (float(v) for v in self.load_mass_ratio)
+            ratio = self.load_mass_ratio
+            what = f"load_mass_ratio must be None or (low, high) with 0 < low <= high, got {ratio!r}"
+            if (isinstance(ratio, (str, bytes)) or not hasattr(ratio, "__len__") or len(ratio) != 2
+                    or any(isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating))
+                           for v in ratio)):
+                raise TypeError(what)
+            lo, hi = (float(v) for v in ratio)
             if not (0 < lo <= hi and math.isfinite(hi)):
-                raise ValueError(f"load_mass_ratio must be (low, high) with 0 < low <= high, got {self.load_mass_ratio!r}")
+                raise ValueError(what)
             set_("load_mass_ratio", (lo, hi))
         # Validate the disturbance and reference now, so a bad spec fails at construction.
         if is_random_disturbance(self.disturbance):
@@ -120,10 +138,16 @@ class FJMConfig:
 
     @staticmethod
     def _vector(name: str, value: Any, nonneg: bool, broadcast: bool = True) -> np.ndarray:
+        what = f"{name} must be {'a number or ' if broadcast else ''}four numbers [q, q̇, θ, θ̇], got {value!r}"
+        items = value.tolist() if isinstance(value, np.ndarray) else value
+        items = list(items) if isinstance(items, (list, tuple)) else [items]
+        # numpy would read True as 1.0 and "0.5" as 0.5: only real numbers are numbers here
+        if any(v is None or isinstance(v, (bool, np.bool_, str, bytes)) or np.iscomplexobj(v) for v in items):
+            raise TypeError(what)
         try:
             arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"{name} must be a number or four numbers, got {value!r}") from exc
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise TypeError(what) from exc
         if arr.ndim == 0 and broadcast:
             arr = np.full(4, float(arr))
         if arr.shape != (4,):
@@ -143,6 +167,10 @@ class FJMConfig:
             raise ValueError(f"unknown FJM-v0 argument(s) {sorted(unknown)}; allowed: {sorted(f.name for f in dataclasses.fields(self))}")
         return dataclasses.replace(self, **changes)
 
+
+#: Upper bound of ``substeps``: one control step then costs up to 10⁴ RK4 steps (about a
+#: millisecond), and the vector env's per-step tables grow with it.
+MAX_SUBSTEPS = 10_000
 
 #: Scenario name -> fields that differ from :class:`FJMConfig`'s defaults.
 SCENARIOS: dict[str, dict[str, Any]] = {

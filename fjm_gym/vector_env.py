@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import types as pytypes
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -18,7 +20,7 @@ from fjm_gym.disturbances import disturbance_state_part, is_random_disturbance
 from fjm_gym.dynamics import (
     fill_time_terms, lumped_from_parts, plant_step_from_terms, step_time_terms, time_terms_width,
 )
-from fjm_gym.env import FJMEnv
+from fjm_gym.env import FJMEnv, actions_to_array
 from fjm_gym.references import is_random_reference
 from fjm_gym.step_kernel import (
     NOISE_BLOCK, OUT_D1, OUT_D2, OUT_E1, OUT_REWARD, OUT_SIZE, is_diverged, measure, observe, reward,
@@ -29,8 +31,14 @@ __all__ = ["FJMVectorEnv"]
 # The env's own step kernels, inlined into the loop over copies.
 _is_diverged, _measure, _reward = inlined(is_diverged), inlined(measure), inlined(reward)
 
+#: Upper bound of ``num_envs``: each copy keeps an FJM-v0 env for its resets and its own noise
+#: block (about 70 kB), so 16 384 copies take about 1 GB.
+MAX_NUM_ENVS = 16_384
+
 #: Steps of time-only terms computed ahead when the copies share them (10.4 MB per 100 000 steps).
 _MAX_SHARED_STEPS = 1_000_000
+#: ... and at most this many bytes of them (many RK4 substeps make each step's row longer).
+_MAX_SHARED_BYTES = 128 * 2**20
 
 
 # Layout of the per-copy parameter rows and of the shared constants of the step kernels.
@@ -158,15 +166,17 @@ class FJMVectorEnv(VectorEnv):
 
     When the disturbance and reference are not randomised, the copies share the time-only terms
     of every step (disturbance sinusoids at the RK4 stage times, the reference), computed once
-    ahead for the first ``min(max_episode_steps, 10⁶)`` steps by the same kernel and arguments
+    ahead for the first ``min(max_episode_steps, 10⁶)`` steps (at most 128 MB of them) by the same kernel and arguments
     as the env's step; beyond, and for randomised ones, each copy computes its own.
 
     ## Spaces
 
     ``single_observation_space`` and ``single_action_space`` are FJM-v0's (``Box(9,)`` float64,
     ``Box(-1, 1, (1,))`` float32); ``observation_space`` is ``(num_envs, 9)``, ``action_space``
-    ``(num_envs, 1)``. Actions of shape ``(num_envs,)`` are accepted too; a NaN or infinite action
-    of a copy that is stepped raises ``ValueError``.
+    ``(num_envs, 1)``. Actions of shape ``(num_envs,)`` are accepted too; each action follows
+    FJM-v0's rules (:func:`fjm_gym.env.actions_to_array`: bools, strings, complex numbers and
+    None raise ``TypeError``), and a NaN or infinite action of a copy that is stepped raises
+    ``ValueError``.
 
     ## Episode end and autoreset
 
@@ -199,8 +209,9 @@ class FJMVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, scenario: str = "paper", max_episode_steps: int | None = EPISODE_STEPS,
                  parallel: bool = False, render_mode: str | None = None, **overrides: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if (isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer))
+                or not 1 <= num_envs <= MAX_NUM_ENVS):
+            raise ValueError(f"num_envs must be an integer >= 1 and <= {MAX_NUM_ENVS}, got {num_envs!r}")
         if max_episode_steps is not None and (isinstance(max_episode_steps, bool)
                                               or not isinstance(max_episode_steps, (int, np.integer))
                                               or max_episode_steps < 1):
@@ -231,7 +242,8 @@ class FJMVectorEnv(VectorEnv):
         n_sub = int(cfg.substeps)
         width = time_terms_width(n_sub)
         shared_ok = not is_random_disturbance(cfg.disturbance) and not is_random_reference(cfg.reference)
-        n_shared = min(self.max_episode_steps or EPISODE_STEPS, _MAX_SHARED_STEPS) if shared_ok else 0
+        n_shared = min(self.max_episode_steps or EPISODE_STEPS, _MAX_SHARED_STEPS,
+                       _MAX_SHARED_BYTES // (8 * width)) if shared_ok else 0
         self._shared = np.zeros((max(1, n_shared), width))
         if n_shared:
             fill_time_terms(cfg.dt, n_sub, ki["dist_terms"], ki["ref_terms"], self._shared)
@@ -305,6 +317,8 @@ class FJMVectorEnv(VectorEnv):
         (copy ``i`` gets ``seed + i``) or a list of one seed per copy. Other ``options`` are
         passed to every copy's reset (``x0``, ``x0_spread``)."""
         seeds = self._seeds(seed)
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(f"options must be a dict (keys 'reset_mask', 'x0', 'x0_spread') or None, got {options!r}")
         options = dict(options) if options else {}
         mask = options.pop("reset_mask", None)
         if mask is None:
@@ -330,11 +344,7 @@ class FJMVectorEnv(VectorEnv):
         if not self._has_reset:
             raise RuntimeError("call reset() before step()")
         n = self.num_envs
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (n,):
-            if a.shape != (n, 1):
-                raise ValueError(f"actions must have shape ({n}, 1) or ({n},), got {a.shape}")
-            a = a.reshape(n)
+        a = actions_to_array(actions, n)  # FJM-v0's rules for each action (types, shapes)
         skip = self._autoreset
         if self._noisy:  # a copy whose noise block is used up draws the next one, as FJMEnv.step does
             for i in np.flatnonzero((self._noise_i >= NOISE_BLOCK) & ~skip):
@@ -379,6 +389,12 @@ class FJMVectorEnv(VectorEnv):
     def close_extras(self, **kwargs: Any) -> None:
         for env in self._configurators:
             env.close()
+
+    def __copy__(self) -> FJMVectorEnv:
+        """An independent vector env in the same state, as :func:`copy.deepcopy` makes (which,
+        like ``pickle``, copies every array and configurator): a shallow copy would share the
+        arrays the step kernel advances."""
+        return copy.deepcopy(self)
 
     @property
     def true_params(self) -> list:

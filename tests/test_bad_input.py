@@ -180,3 +180,269 @@ def test_bad_disturbance(disturbance, error, match):
 def test_bad_reference(reference, error, match):
     with pytest.raises(error, match=match):
         gym.make("FJM-v0", reference=reference)
+
+
+# -- every probe of the hostile-input review: each got a raw crash, a silent acceptance or a
+# -- misnamed message before; each must now raise ValueError/TypeError naming the argument ----------
+
+@pytest.mark.parametrize("action, error, match", [
+    (True, TypeError, r"action must be a real number"),  # numpy reads it as 1.0: full torque
+    (np.array([False]), TypeError, r"action must be a real number"),
+    (10**400, ValueError, r"action must be finite, in \[-1, 1\]"),  # was OverflowError
+    ([10**400], ValueError, r"action must be finite, in \[-1, 1\]"),
+    (np.array([0.5], dtype=np.complex64), TypeError, r"action must be a real number"),
+    ([[0.5], [0.5, 1.0]], TypeError, r"action must be a real number"),  # ragged
+])
+def test_more_bad_actions(env, action, error, match):
+    with pytest.raises(error, match=match):
+        env.step(action)
+
+
+def test_torch_tensor_actions():
+    torch = pytest.importorskip("torch")
+    single = gym.make("FJM-v0")
+    single.reset(seed=0)
+    assert single.step(torch.tensor([0.25]))[4]["torque"] == 5.0e3  # was AttributeError on torch.dtype
+    with pytest.raises(TypeError, match=r"action must be a real number"):
+        single.step(torch.tensor([0.25], requires_grad=True))  # needs .detach(): say so, do not guess
+    from fjm_gym.vector_env import FJMVectorEnv
+
+    vec = FJMVectorEnv(2)
+    vec.reset(seed=0)
+    assert np.array_equal(vec.step(torch.tensor([[0.25], [-0.5]]))[4]["torque"], [5.0e3, -1.0e4])
+
+
+@pytest.fixture
+def vec():
+    from fjm_gym.vector_env import FJMVectorEnv
+
+    env = FJMVectorEnv(2)
+    env.reset(seed=0)
+    return env
+
+
+@pytest.mark.parametrize("actions, error, match", [
+    ([["0.5"], ["-1"]], TypeError, r"actions must be a real number or an array of shape \(2, 1\)"),  # was ±1e4 N·m
+    (np.array([[1 + 1j], [0]]), TypeError, r"actions must be a real number"),  # complex: was accepted
+    (np.array([[True], [False]]), TypeError, r"actions must be a real number"),
+    ([[None], [0.1]], TypeError, r"actions must be a real number"),
+    ([[10**400], [0.0]], ValueError, r"actions must be finite"),
+    (np.zeros((2, 2)), ValueError, r"actions must have shape \(2, 1\) or \(2,\)"),
+    (0.5, ValueError, r"actions must have shape \(2, 1\) or \(2,\)"),
+    (np.array([[np.nan], [0.0]]), ValueError, r"actions must be finite, in \[-1, 1\]; copy 0"),
+])
+def test_vector_env_actions_follow_the_single_env_rules(vec, actions, error, match):
+    with pytest.raises(error, match=match):
+        vec.step(actions)
+    obs, *_ = vec.step(np.zeros((2, 1)))  # nothing was stepped by the refused call
+    assert np.isfinite(obs).all()
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    ({"noise_std": True}, TypeError, r"noise_std must be a number or four numbers"),  # was noise 1.0
+    ({"noise_std": [0.1, 0.1, True, 0.1]}, TypeError, r"noise_std must be"),
+    ({"noise_std": "0.1"}, TypeError, r"noise_std must be"),
+    ({"x0": [0.5, 0, 0, False]}, TypeError, r"x0 must be four numbers"),
+    ({"load_mass_ratio": (1, 2, 3)}, TypeError, r"load_mass_ratio must be None or \(low, high\)"),  # was "too many values to unpack"
+    ({"load_mass_ratio": "12"}, TypeError, r"load_mass_ratio must be"),  # was read as (1.0, 2.0)
+    ({"load_mass_ratio": (True, 2)}, TypeError, r"load_mass_ratio must be"),
+    ({"load_mass_ratio": 1.5}, TypeError, r"load_mass_ratio must be"),
+    ({"substeps": 10**9}, ValueError, r"substeps must be an integer >= 1 and <= 10000"),  # was a hang
+    ({"dt": 10**400}, ValueError, r"dt must be finite and > 0"),  # was OverflowError
+    ({"dt": np.complex128(1e-4)}, TypeError, r"dt must be a real number"),
+    ({"effort_weight": "1"}, TypeError, r"effort_weight must be a finite number >= 0"),
+    ({"reference": {"kind": "random-multisine", "amplitude": -1}}, ValueError,
+     r"reference\['amplitude'\] must be >= 0"),  # was numpy's "high - low < 0"
+    ({"reference": {"kind": "random-multisine", "frequency": (0.1,)}}, TypeError,
+     r"reference\['frequency'\] must be \(low, high\)"),
+    ({"reference": {"kind": "random-multisine", "seed": "1"}}, TypeError, r"reference\['seed'\] must be an int or None"),
+    ({"reference": {"kind": "random-multisine", "n": 10**6}}, ValueError, r"reference\['n'\] must be an integer >= 1 and <= 1000"),
+    ({"reference": {"kind": "multisine", "amplitudes": ["0.1"], "frequencies": [0.1]}}, TypeError,
+     r"reference\['amplitudes'\] must be a real number"),
+    ({"disturbance": {"kind": "random", "w1_amplitude": -0.3}}, ValueError, r"disturbance\['w1_amplitude'\] must be >= 0"),
+    ({"disturbance": {"kind": "random", "n_sines": True}}, ValueError, r"disturbance\['n_sines'\] must be an integer"),
+    ({"disturbance": {"kind": "random", "velocity_gain": 0.1}}, TypeError, r"disturbance\['velocity_gain'\] must be \(low, high\)"),
+    ({"disturbance": {"kind": "random", "seed": -1}}, ValueError, r"disturbance\['seed'\] must be an int or None"),
+    ({"disturbance": {"w1": [{"kind": "constant", "value": 0.0}] * 1001}}, ValueError,
+     r"disturbance\['w1'\] may have at most 1000 terms"),
+])
+def test_more_bad_constructor_arguments(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        gym.make("FJM-v0", **kwargs)
+
+
+@pytest.mark.parametrize("options, error, match", [
+    ("x0", TypeError, r"options must be a dict"),
+    ({"x0": [0.5, 0, 0, True]}, TypeError, r"options\['x0'\] must be four numbers"),
+    ({"x0_spread": -1.0}, ValueError, r"options\['x0_spread'\] must be finite and >= 0"),
+    ({"x0": [200.0, 0, 0, 0]}, ValueError, r"initial state .* lies outside state_bound"),
+])
+def test_bad_reset_options(env, options, error, match):
+    with pytest.raises(error, match=match):
+        env.reset(seed=0, options=options)
+
+
+# -- FJMResidual-v0 ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    ({"start_time_max": -1.0}, ValueError, r"start_time_max must be a finite number >= 0"),  # was accepted
+    ({"start_time_max": -0.5}, ValueError, r"start_time_max must be a finite number >= 0"),
+    ({"start_time_max": float("nan")}, ValueError, r"start_time_max must be a finite number >= 0"),
+    ({"start_time_max": 1e9}, ValueError, r"start_time_max must be <= 1000 s"),
+    ({"effort_weight": -0.5}, ValueError, r"effort_weight must be a finite number >= 0"),  # was accepted
+    ({"chatter_weight": -0.5}, ValueError, r"chatter_weight must be a finite number >= 0"),  # was accepted
+    ({"chatter_weight": "3"}, TypeError, r"chatter_weight must be a finite number >= 0"),
+    ({"action_every": 10**7}, ValueError, r"action_every must be an integer >= 1 and <= 1000000"),
+    ({"noise_std": True}, TypeError, r"noise_std must be"),
+    ({"load_mass_ratio": (1, 2, 3)}, TypeError, r"load_mass_ratio must be"),
+])
+def test_bad_residual_arguments(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        gym.make("FJMResidual-v0", **kwargs)
+
+
+@pytest.mark.parametrize("start_time, error", [
+    (-1.0, ValueError),  # time ran from −1 s
+    (float("nan"), ValueError),  # "cannot convert float NaN to integer"
+    (1e9, ValueError),  # a 291 TiB MemoryError
+    (10**400, ValueError),
+    ("1", TypeError),
+    (True, TypeError),
+])
+def test_bad_residual_start_time(start_time, error):
+    env = gym.make("FJMResidual-v0")
+    with pytest.raises(error, match=r"options\['start_time'\] must be None or a number of seconds in \[0, 1000\]"):
+        env.reset(seed=0, options={"start_time": start_time})
+
+
+def test_residual_reset_options_are_named():
+    env = gym.make("FJMResidual-v0")
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['t0'\]; allowed: \['x0', 'x0_spread', 'start_time'\]"):
+        env.reset(options={"t0": 1.0})
+    with pytest.raises(TypeError, match="options must be a dict"):
+        env.reset(options=["start_time"])
+
+
+@pytest.mark.parametrize("noise_std", [0.0, 0.01])
+def test_residual_noise_table_is_bounded(noise_std):
+    # The table grew with the episode (268 MB at 6·10⁶ control steps) even without noise; it is
+    # now a ring of max(1024, action_every) rows (one row without noise), whatever the length.
+    env = gym.make("FJMResidual-v0", noise_std=noise_std, action_every=200).unwrapped
+    env.reset(seed=0, options={"start_time": 1.0})  # 10⁴ control steps
+    for _ in range(20):
+        env.step(np.zeros(1, np.float32))
+    assert env._noise.shape == ((1024, 4) if noise_std else (1, 4))
+
+
+def test_residual_noise_ring_gives_the_env_stream():
+    # With noise, the ring must hand each control step the row FJM-v0's own step would use: the
+    # base alone (zero residual) reproduces env.step(base.predict(obs)) bit for bit over 3 ring turns.
+    from agents import RBCFC
+
+    kwargs = dict(scenario="paper-noise", noise_std=0.001)
+    res = gym.make("FJMResidual-v0", action_every=10, **kwargs).unwrapped
+    res.reset(seed=3)
+    for _ in range(310):  # 3100 control steps > 3 × 1024 rows
+        res.step(np.zeros(1, np.float32))
+    env = gym.make("FJM-v0", **kwargs)
+    policy = RBCFC(env)
+    obs, _ = env.reset(seed=3)
+    for _ in range(3100):
+        obs, *_ = env.step(policy.predict(obs)[0])
+    assert np.array_equal(res._x, env.unwrapped.state)
+
+
+# -- controllers --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    ({"sigma": 0}, TypeError, r"sigma must be a pair \(x1, x2\) of numbers > 0"),  # "'int' object is not iterable"
+    ({"span": (1.0,)}, TypeError, r"span must be a pair"),
+    ({"span": "ab"}, TypeError, r"span must be a pair"),
+    ({"sigma": (0.5, 0.0)}, ValueError, r"sigma_x2 must be a finite number > 0"),
+    ({"theta0": "0"}, ValueError, r"theta0 must be a finite number >= 0"),
+    ({"B": True}, ValueError, r"B must be a finite number >= 0"),
+    ({"n_mf": 10**6}, ValueError, r"n_mf must be an integer in \[1, 1000\]"),
+    ({"dt": "1e-4"}, ValueError, r"dt must be a finite number > 0"),  # was "could not convert string to float"
+    ({"u_max": None, "dt": 0.0}, ValueError, r"dt must be a finite number > 0"),
+    ({"sampling_check": "warning"}, ValueError, r"sampling_check must be one of \('warn', 'error', 'ignore'\)"),
+])
+def test_bad_controller_arguments(kwargs, error, match):
+    from agents import AFCFC
+
+    with pytest.raises(error, match=match):
+        AFCFC(gym.make("FJM-v0"), **kwargs)
+
+
+def test_one_controller_on_two_envs():
+    # One RBCFC stepped alternately on two envs used to mix their states silently. Each env now
+    # keeps its own controller state (SB3's recurrent convention: state in, state out), which
+    # gives each env exactly what a controller of its own gives; and the internal state refuses
+    # a batch of another size instead of restarting silently.
+    from agents import RBCFC
+
+    envs = [gym.make("FJM-v0"), gym.make("FJM-v0", scenario="paper-noise")]
+    shared = RBCFC(envs[0])
+    own = [RBCFC(e) for e in envs]
+    obs = [e.reset(seed=1)[0] for e in envs]
+    states = [shared.new_state(1), shared.new_state(1)]
+    for _ in range(200):
+        for i, e in enumerate(envs):
+            action, states[i] = shared.predict(obs[i], state=states[i])
+            assert action == own[i].predict(obs[i])[0]
+            obs[i], *_ = e.step(action)
+    assert shared.state is None  # the internal state was never used
+    shared.predict(obs[0])
+    with pytest.raises(ValueError, match=r"running 1 environment\(s\), got a batch of 2: call reset\(\) first"):
+        shared.predict(np.stack(obs))
+    with pytest.raises(ValueError, match=r"state must have shape \(1, "):
+        shared.predict(obs[0], state=np.zeros(3))
+    with pytest.raises(TypeError, match="observation must be an array of real numbers"):
+        shared.predict(np.array(["0"] * 9))
+
+
+# -- fjm-sweep -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv, message", [
+    (["--controllers", ","], "--controllers must be a comma-separated list"),  # ran 0 episodes, status 0
+    (["--controllers", "rbcfc,"], "--controllers must be a comma-separated list"),
+    (["--load-mass", "1,,2"], "--load-mass must be a comma-separated list"),  # read as [1, 2]
+    (["--noise", "0.1,"], "--noise must be a comma-separated list"),
+    (["--duration", "1e9"], "--duration must be > 0 s and <= 1000 s"),
+    (["--max-episodes", "0"], "--max-episodes must be >= 1"),
+    (["--load-mass", ",".join(map(str, range(1, 101))), "--stiffness", ",".join(map(str, range(1, 101))),
+      "--seeds", "100"], "this sweep has 10000 points × 3 controllers × 100 seeds = 3000000 episodes, more than "
+                         "--max-episodes 10000; pass --yes"),  # started a 4.7 GB grid without a word
+    (["--sample", "20", "--max-episodes", "10"], "20 points × 3 controllers × 1 seeds = 60 episodes"),
+])
+def test_bad_sweep_arguments(argv, message, tmp_path, capsys):
+    from agents.sweep import main
+
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # refused before anything ran or was written
+
+
+def test_other_entry_points_name_their_arguments():
+    from agents import RBCFC, make_policy
+    from agents.closed_loop import simulate
+    from fjm_gym.vector_env import FJMVectorEnv
+
+    with pytest.raises(ValueError, match=r"num_envs must be an integer >= 1 and <= 16384"):
+        FJMVectorEnv(10**9)  # built 10⁹ configurator envs
+    vec = FJMVectorEnv(2, max_episode_steps=10)
+    with pytest.raises(TypeError, match="options must be a dict"):
+        vec.reset(seed=0, options="x0")
+    with pytest.raises(TypeError, match="base_kwargs must be a dict"):
+        gym.make("FJMResidual-v0", base_kwargs="k1=7")
+    with pytest.raises(TypeError, match="env must be an FJM-v0 environment"):
+        gym.make("FJMResidual-v0", env=42)
+    with pytest.raises(ValueError, match="unknown controller"):
+        make_policy(["rbcfc"])
+    env = gym.make("FJM-v0")
+    for n_steps in (-1, 0, 10**12, 2.5, True):
+        with pytest.raises(ValueError, match=r"n_steps must be an integer >= 1 and <= 10000000"):
+            simulate(RBCFC(env), env, n_steps=n_steps)
+    with pytest.raises(TypeError, match="policy must be a reference policy"):
+        simulate(object(), env, n_steps=10)
+    with pytest.raises(TypeError, match="env must be an FJM-v0 environment"):
+        simulate(RBCFC(env), object(), n_steps=10)

@@ -1,0 +1,174 @@
+"""The sampling limit of a reference controller: the longest control period it is stable at.
+
+The paper's controllers are continuous-time designs; FJM-v0 runs them sampled, the torque held
+over each control period ``dt`` (zero-order hold). Fast inner loops then go unstable once ``dt``
+is too long: the RBCFC's motor loop feeds back the motor speed with gain ``k4/J = 16000 1/s``
+(Section 5 gains), and the held loop ``x4 ← (1 − dt·k4/J)·x4`` is stable only for
+``dt < 2J/k4 = 1.25e-4 s`` (NOTES.md §14). Beyond the limit the closed loop either diverges
+within milliseconds or chatters between ±``u_max`` at every step, which is never what the
+paper's controller does.
+
+:func:`sampling_limit` finds each controller's limit from its own gains and nominal model, so it
+holds for any gains (and for the CBC and AFCFC, whose fastest loops are not the motor loop
+alone): it linearises one control period of the sampled closed loop — the nominal plant
+(disturbance-free, zero-order-hold exact) and the controller's compiled step with all its
+internal states (observers, command filters, compensation, adaptation) — at the origin with a
+zero reference, and returns the largest ``dt`` at which every eigenvalue of that map lies inside
+the unit circle. With the Section 5 gains: RBCFC 1.2500e-4 s, CBC 1.2110e-4 s (its motor loop
+also feeds back ``J(k1 + k2/I + k3)·x4`` through the analytic α̇3), AFCFC 1.153e-3 s (its motor
+loop is slow, ``k4 = 8 1/s``; its command filters' loop through α3 sets the limit).
+
+Constructing a controller whose ``dt`` exceeds its limit emits a :class:`SamplingWarning`
+(``sampling_check="warn"``, the default: the run is legitimate for studying the failure, but
+never silent); ``sampling_check="error"`` refuses with ``ValueError`` and ``"ignore"`` skips the
+check.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+__all__ = ["SamplingWarning", "SAMPLING_CHECKS", "sampling_limit", "sampled_spectral_radius", "check_sampling"]
+
+#: Values of a controller's ``sampling_check`` argument.
+SAMPLING_CHECKS = ("warn", "error", "ignore")
+
+#: Range searched for the limit (s): from 1 µs to 1 s.
+_DT_MIN, _DT_MAX = 1e-6, 1.0
+
+
+class SamplingWarning(UserWarning):
+    """A controller was built for a control period beyond its sampling limit (:func:`sampling_limit`)."""
+
+
+def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold matrices of the nominal plant (1) linearised at the origin, no disturbance."""
+    mgl = p.M * p.g * p.L
+    a = np.zeros((5, 5))
+    a[0, 1] = 1.0
+    a[1, 0], a[1, 2] = -(p.K + mgl) / p.I, p.K / p.I
+    a[2, 3] = 1.0
+    a[3, 0], a[3, 2], a[3, 4] = p.K / p.J, -p.K / p.J, 1.0 / p.J
+    e = expm(a * dt)
+    return e[:4, :4], e[:4, 4]
+
+
+def _radius(kind: str, constants: np.ndarray, u_max: float, nominal: Any, dt: float) -> float:
+    """Spectral radius of one period of the sampled closed loop, linearised at the origin."""
+    from agents.controller_kernels import KIND_IDS, controller_act
+    from agents.signals import ST_FRESH, ST_P1, new_state
+
+    ad, bd = _plant_zoh(nominal, dt)
+    kind_id = KIND_IDS[kind]
+    n_int = ST_FRESH - ST_P1  # the controller's internal states (the signals are outputs only)
+    n = 4 + n_int
+    ref = np.zeros(5)
+
+    def period(z: np.ndarray) -> np.ndarray:
+        s = new_state(1)[0]
+        s[ST_P1:ST_FRESH] = z[4:]
+        s[ST_FRESH] = 0.0  # a running controller, not its first step
+        x = z[:4].copy()
+        u = controller_act(kind_id, s, constants, x, ref, 0.0, 0.0, u_max)
+        return np.concatenate([ad @ x + bd * u, s[ST_P1:ST_FRESH]])
+
+    # Central differences: the loop is linear near the origin up to float32 action rounding,
+    # a relative 6e-8 of each column, far below what decides stability.
+    eps = 1e-6
+    jac = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = eps
+        jac[:, j] = (period(e) - period(-e)) / (2 * eps)
+    # A state the controller does not use (e.g. the AFCFC's θ̂ in the RBCFC) only holds itself:
+    # its eigenvalue 1 says nothing about the loop.
+    eye = np.eye(n)
+    keep = [j for j in range(n) if j < 4 or not np.array_equal(jac[:, j], eye[j])]
+    return float(np.max(np.abs(np.linalg.eigvals(jac[np.ix_(keep, keep)]))))
+
+
+def _rebuild(policy: Any, dt: float) -> Any:
+    """The same controller (gains, nominal model, u_max) built for period ``dt``."""
+    return type(policy)(nominal=policy.nominal, dt=dt, u_max=policy.u_max, sampling_check="ignore", **policy.gains)
+
+
+def sampled_spectral_radius(policy: Any, dt: float | None = None) -> float:
+    """Spectral radius of one control period of ``policy``'s sampled closed loop with its nominal
+    plant, linearised at the origin (< 1: stable).
+
+    :param policy: an :class:`agents.policy.ReferencePolicy` (RBCFC, CBC, AFCFC).
+    :param dt: control period (s); None: the policy's own.
+    """
+    if dt is not None and dt != policy.dt:
+        policy = _rebuild(policy, dt)
+    return _cached_radius(policy.kind, policy.constants.tobytes(), policy.u_max, policy.nominal, policy.dt)
+
+
+@functools.lru_cache(maxsize=1024)
+def _cached_radius(kind: str, constants: bytes, u_max: float, nominal: Any, dt: float) -> float:
+    # Every construction checks its controller: a vector env or a sweep builds the same one often.
+    return _radius(kind, np.frombuffer(constants, dtype=np.float64).copy(), u_max, nominal, dt)
+
+
+@functools.lru_cache(maxsize=256)
+def _limit(kind: str, cls: type, gains: tuple, nominal: Any, u_max: float) -> float:
+    def stable(dt: float) -> bool:
+        pol = cls(nominal=nominal, dt=dt, u_max=u_max, sampling_check="ignore", **dict(gains))
+        return _radius(kind, pol.constants, u_max, nominal, dt) < 1.0
+
+    grid = np.geomspace(_DT_MIN, _DT_MAX, 61)  # 10 points per decade
+    if not stable(grid[0]):
+        return 0.0
+    lo = grid[0]
+    for hi in grid[1:]:
+        if not stable(hi):
+            break
+        lo = hi
+    else:
+        return math.inf
+    for _ in range(24):  # bisection in log dt: relative precision 1e-7
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return float(lo)
+
+
+def sampling_limit(policy: Any) -> float:
+    """The longest control period (s) at which ``policy``'s sampled closed loop is stable.
+
+    Derived from the controller's gains and nominal model (not from its current ``dt``): the
+    largest ``dt`` in [1e-6, 1] s for which one zero-order-hold period of controller + nominal
+    plant, linearised at the origin (zero reference, no disturbance), has all eigenvalues inside
+    the unit circle; found on a logarithmic grid (10 points per decade) refined by bisection to a
+    relative 1e-7. ``0.0`` means unstable even at 1 µs (the gains do not stabilise the nominal
+    plant), ``inf`` stable up to 1 s. For the RBCFC's Section 5 gains it equals the motor-loop
+    bound ``2J/k4`` = 1.25e-4 s of NOTES.md §14 to 0.01 %.
+
+    :param policy: an :class:`agents.policy.ReferencePolicy` (RBCFC, CBC, AFCFC).
+    """
+    gains = tuple(sorted(policy.gains.items()))
+    return _limit(policy.kind, type(policy), gains, policy.nominal, float(policy.u_max))
+
+
+def check_sampling(policy: Any, mode: str, stacklevel: int = 3) -> None:
+    """Warn (``mode="warn"``), raise ``ValueError`` (``"error"``) or do nothing (``"ignore"``)
+    when ``policy.dt`` exceeds its :func:`sampling_limit`."""
+    if mode == "ignore" or sampled_spectral_radius(policy) < 1.0:
+        return
+    limit = sampling_limit(policy)
+    name = type(policy).__name__
+    if limit > 0:
+        where, fix = f"beyond its sampling limit {limit:.4g} s", f"use dt < {limit:.4g} s or lower the gains"
+    else:
+        where, fix = "but its gains do not stabilise the nominal plant at any control period", "change the gains"
+    msg = (f"{name} built for dt={policy.dt:g} s, {where}: its sampled closed loop is unstable "
+           f"(it diverges or chatters at ±u_max); {fix}. sampling_check='ignore' runs it anyway, "
+           f"'error' refuses.")
+    if mode == "error":
+        raise ValueError(msg)
+    warnings.warn(msg, SamplingWarning, stacklevel=stacklevel)
