@@ -52,20 +52,27 @@ from fjm_gym.env import FJMEnv
 from fjm_gym.references import evaluate_reference
 from fjm_gym.step_kernel import OUT_SIZE, is_diverged, measure
 
-__all__ = ["Episode", "BatchResult", "run_batch", "episode_grid", "run_episode", "METRICS", "default_workers"]
+__all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run_batch", "episode_grid", "run_episode", "METRICS", "default_workers"]
 
 # The env's own kernels, inlined into the episode loop.
 _is_diverged, _measure = inlined(is_diverged), inlined(measure)
+_NO_RESIDUAL = np.zeros(1)  # the kernel's default residual input: none
 
 #: The per-episode metrics, in the order of the kernel's ``metrics`` vector.
-METRICS = ("t_s", "mse", "steady_max", "rms_steady", "rms_after", "max_abs_u", "diverged", "steps")
-M_TS, M_MSE, M_STEADY, M_RMS_STEADY, M_RMS_AFTER, M_MAX_U, M_DIVERGED, M_STEPS = range(len(METRICS))
+#: ``rms_u_after`` is the RMS of the torques applied from the control steps at t > the MSE
+#: window's end (the transient's end), ``max_abs_u_transient`` the largest |torque| applied from
+#: a step at t <= that time (the start-up peak).
+METRICS = ("t_s", "mse", "steady_max", "rms_steady", "rms_after", "max_abs_u", "diverged", "steps",
+           "rms_u_after", "max_abs_u_transient")
+(M_TS, M_MSE, M_STEADY, M_RMS_STEADY, M_RMS_AFTER, M_MAX_U, M_DIVERGED, M_STEPS, M_RMS_U_AFTER,
+ M_MAX_U_TRANSIENT) = range(len(METRICS))
 
 
 @njit
 def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, dt, n_sub, noise, noisy, noise_std,
                 terms, ref0, n_steps, mse_lo, mse_hi, steady_start, settle_fraction,
-                rec_every, rec_x, rec_yd, rec_d, rec_u, metrics):
+                rec_every, rec_x, rec_yd, rec_d, rec_u, metrics,
+                res_channel=-1, res_target=_NO_RESIDUAL, res_shaped=False, res_filt_coef=1.0, res_k1=0.0):
     """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
 
     :param kind: controller id (:data:`agents.controller_kernels.KIND_IDS`); ``s`` its state,
@@ -78,6 +85,11 @@ def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, d
     :param rec_every: record every ``rec_every``-th time point into ``rec_*`` (0: none); row j
         is time ``j·rec_every·dt``: state, y_d, (d1, d2), and the torque applied from then.
     :param metrics: output, :data:`METRICS` (NaN where a window was not reached).
+    :param res_channel: a learned residual replayed into the controller, as FJMResidual-v0 applies
+        it (:func:`fjm_gym.residual_kernel.shaped_control_steps`): -1 none, 0 added to α1, 1
+        added to the torque, 2 ``ln`` of a factor on k1 (``res_k1``); ``res_target[k]`` is the
+        agent's residual held at step ``k``, passed through the first-order lag
+        ``f += res_filt_coef·(target − f)`` when ``res_shaped``.
     Every array must be C-contiguous (they are read through borrowed views).
     Returns the number of steps completed (< ``n_steps`` when the plant left its bounds, or
     when a controller output that is not finite made the state non-finite; the env would
@@ -103,7 +115,11 @@ def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, d
     after_sum = 0.0
     after_n = 0
     max_u = 0.0
+    max_u_transient = 0.0
+    u_after_sum = 0.0
+    u_after_n = 0
     done = n_steps
+    filt = 0.0
     for k in range(n_steps + 1):
         # -- the metrics at t_k (e1 exactly as the env's observe computes it)
         t = k * dt
@@ -139,7 +155,21 @@ def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, d
             sin_m = math.sin(meas[0])
         else:
             sin_m = 0.0  # not read by the other controllers
-        u = controller_act_sin(kind, s, c, meas_x, sin_m, meas_r, 0.0, 0.0, u_max)
+        a1_res = 0.0
+        u_res = 0.0
+        if res_channel >= 0:
+            if res_shaped:
+                filt = filt + res_filt_coef * (res_target[k] - filt)
+                f = filt
+            else:
+                f = res_target[k]
+            if res_channel == 0:
+                a1_res = f
+            elif res_channel == 1:
+                u_res = f
+            else:
+                a1_res = -(math.exp(f) - 1.0) * res_k1 * (meas[0] - meas[4])
+        u = controller_act_sin(kind, s, c, meas_x, sin_m, meas_r, a1_res, u_res, u_max)
         b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
         if rec_every > 0 and k % rec_every == 0:
             r = k // rec_every
@@ -168,6 +198,11 @@ def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, d
         au = abs(u)
         if au > max_u:
             max_u = au
+        if t > mse_hi:
+            u_after_sum += u * u
+            u_after_n += 1
+        elif au > max_u_transient:
+            max_u_transient = au
         for i in range(5):
             out[4 + i] = row[j_ref + i]
     if rec_every > 0 and done == n_steps and n_steps % rec_every == 0:
@@ -187,6 +222,8 @@ def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, d
     metrics[M_MAX_U] = max_u
     metrics[M_DIVERGED] = 1.0 if done < n_steps else 0.0
     metrics[M_STEPS] = done
+    metrics[M_RMS_U_AFTER] = math.sqrt(u_after_sum / u_after_n) if u_after_n > 0 else math.nan
+    metrics[M_MAX_U_TRANSIENT] = max_u_transient
     return done
 
 
@@ -202,6 +239,8 @@ class Episode:
     :param config: keyword overrides of the scenario, as for ``gym.make("FJM-v0", ...)``.
     :param controller_kwargs: keyword arguments of the controller (its gains and options).
     :param labels: free-form values carried to :meth:`BatchResult.rows` (e.g. sweep parameters).
+    :param residual: a learned residual to replay (:class:`ResidualReplay`); ``controller`` may
+        then be ``"none"`` (FJMResidual-v0's ``base="none"``: the torque is the residual alone).
     """
 
     controller: str = "rbcfc"
@@ -210,15 +249,54 @@ class Episode:
     config: Mapping[str, Any] = field(default_factory=dict)
     controller_kwargs: Mapping[str, Any] = field(default_factory=dict)
     labels: Mapping[str, Any] = field(default_factory=dict)
+    residual: ResidualReplay | None = None
 
     def __post_init__(self) -> None:
-        if self.controller not in POLICIES:
-            raise ValueError(f"controller must be one of {sorted(POLICIES)}, got {self.controller!r}")
+        if self.residual is not None and not isinstance(self.residual, ResidualReplay):
+            raise TypeError(f"residual must be a ResidualReplay or None, got {type(self.residual).__name__}")
+        allowed = sorted(POLICIES) + (["none"] if self.residual is not None else [])
+        if self.controller not in allowed:
+            raise ValueError(f"controller must be one of {allowed}, got {self.controller!r}")
+        if self.controller == "none" and (self.residual.channel != "torque" or self.controller_kwargs):
+            raise ValueError("controller='none' needs a torque residual and no controller_kwargs")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer))):
             raise TypeError(f"seed must be an int or None, got {self.seed!r}")
         for name in ("config", "controller_kwargs", "labels"):
             if not isinstance(getattr(self, name), Mapping):
                 raise TypeError(f"{name} must be a dict, got {type(getattr(self, name)).__name__}")
+
+
+#: :class:`ResidualReplay` channels, as FJMResidual-v0's ``residual`` option names them.
+RESIDUAL_CHANNELS = {"alpha1": 0, "torque": 1, "k1-scale": 2}
+
+
+@dataclass(frozen=True)
+class ResidualReplay:
+    """A learned residual, replayed into an episode exactly as FJMResidual-v0 applies it.
+
+    :param channel: ``"alpha1"``, ``"torque"`` or ``"k1-scale"`` (:data:`RESIDUAL_CHANNELS`).
+    :param target: the residual the agent set, per control step (``n_steps`` values: each
+        agent step's ``action·residual_scale`` repeated over its control steps).
+    :param filter_coef: None: the target is applied as it is (held); a number in (0, 1]: the
+        first-order lag ``f += filter_coef·(target − f)`` from f = 0 (FJMResidual-v0 with
+        ``action_filter`` > 0, or ``k1-scale``).
+    :param k1: the base's k1 (``k1-scale`` only).
+    """
+
+    channel: str
+    target: np.ndarray
+    filter_coef: float | None = None
+    k1: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.channel not in RESIDUAL_CHANNELS:
+            raise ValueError(f"channel must be one of {sorted(RESIDUAL_CHANNELS)}, got {self.channel!r}")
+        target = np.ascontiguousarray(self.target, dtype=np.float64)
+        if target.ndim != 1 or not np.all(np.isfinite(target)):
+            raise ValueError("target must be a 1-D array of finite numbers")
+        object.__setattr__(self, "target", target)
+        if self.filter_coef is not None and not 0.0 < self.filter_coef <= 1.0:
+            raise ValueError(f"filter_coef must be None or in (0, 1], got {self.filter_coef!r}")
 
 
 @dataclass
@@ -311,6 +389,21 @@ _POLICIES: dict[tuple, Any] = {}
 _POLICIES_LOCK = threading.Lock()
 
 
+@dataclass(frozen=True)
+class _NoBase:
+    """No base controller (FJMResidual-v0's ``base="none"``): what the kernel reads of a policy."""
+
+    u_max: float
+    kind: str = "none"
+    constants: np.ndarray = field(default_factory=lambda: np.zeros(1))
+
+    @staticmethod
+    def new_state(n: int = 1) -> np.ndarray:
+        from agents.signals import new_state
+
+        return new_state(n)
+
+
 def _setup(ep: Episode) -> tuple[FJMEnv, Any]:
     """This thread's FJMEnv for the episode's configuration, and the controller for it (shared
     by all threads and configurations with the same nominal model, ``dt`` and ``u_max``: its
@@ -323,6 +416,8 @@ def _setup(ep: Episode) -> tuple[FJMEnv, Any]:
         if len(_LOCAL.envs) > 64:  # a random sample makes every configuration new
             _LOCAL.envs.clear()
         env = _LOCAL.envs[env_key] = FJMEnv(ep.scenario, **ep.config)
+    if ep.controller == "none":
+        return env, _NoBase(env.u_max)
     policy_key = (ep.controller, _freeze(ep.controller_kwargs), env.nominal_params, env.dt, env.u_max)
     with _POLICIES_LOCK:
         policy = _POLICIES.get(policy_key)
@@ -349,11 +444,17 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     rec_u = np.full(m, np.nan)
     metrics = np.empty(len(METRICS))
     c = np.ascontiguousarray
+    res = ep.residual
+    if res is not None and res.target.shape != (n_steps,):
+        raise ValueError(f"the residual's target must have n_steps = {n_steps} values, got {res.target.shape[0]}")
     run_episode(KIND_IDS[policy.kind], policy.new_state(1)[0], c(policy.constants), policy.u_max, c(ki["x"]),
                 c(ki["p"]), ki["w2_in"], c(ki["dist_terms"]), ki["dist_scale"], c(ki["bound"]), ki["dt"],
                 ki["substeps"], c(noise), noisy, c(ki["noise_std"]), terms, ref0, n_steps, defs.mse_window[0],
                 defs.mse_window[1], defs.steady_start,
-                defs.settle_fraction, record_every, rec_x, rec_yd, rec_d, rec_u, metrics)
+                defs.settle_fraction, record_every, rec_x, rec_yd, rec_d, rec_u, metrics,
+                -1 if res is None else RESIDUAL_CHANNELS[res.channel], _NO_RESIDUAL if res is None else res.target,
+                res is not None and res.filter_coef is not None,
+                1.0 if res is None or res.filter_coef is None else res.filter_coef, 0.0 if res is None else res.k1)
     trajectory = None
     if record_every:
         trajectory = {"t": (np.arange(m) * record_every) * ki["dt"], "x": rec_x, "y_d": rec_yd, "d": rec_d, "u": rec_u}

@@ -1,258 +1,584 @@
-"""Classic versus learned control on the held-out suite (``fjm-benchmark``).
+"""Classic versus learned control on the held-out suite, at equal torque (``fjm-benchmark``).
 
-Evaluates RBCFC, CBC, AFCFC, RBCFC + the learned residual (every shipped training seed) and a
-policy learned from scratch on every case of :data:`agents.heldout.HELDOUT_CASES` (10 s from
-t = 0, deterministic policies, the cases' seeds), prints a table (RMS e1 and RMS torque from
-2.4 s, steady max |e1| from 5 s, failures; mean ± std over training seeds) and a per-case table,
-and writes plots, CSV and markdown into ``--out``.
+Evaluates, on every case of :data:`agents.heldout.HELDOUT_CASES` (10 s from t = 0,
+deterministic policies, the cases' seeds):
 
-The classic controllers run through :func:`agents.closed_loop.simulate`; the learned ones
-through FJMResidual-v0 (all episodes of one model batched through one ``predict`` per agent
-step). A residual policy that outputs zero gives exactly the RBCFC's trajectory; its metrics then
-differ from the RBCFC row only by where the windows start (the residual path sums whole agent
-steps, 1 ms, the classic path control steps).
+* the classic controllers: the RBCFC with the paper's gains, the RBCFC with every shipped gain
+  preset (:mod:`agents.presets`, made by ``fjm-tune`` on the training distribution), CBC and
+  AFCFC (the paper's gains), through the batch simulator (:func:`agents.batch.run_batch`);
+* every learned controller listed in ``agents/policies/manifest.json`` (residuals on the paper
+  gains or on a preset, policies learned from scratch), through FJMResidual-v0 (all episodes of
+  one model batched through one ``predict`` per agent step); each episode's residual is then
+  replayed through the batch simulator (:class:`agents.batch.ResidualReplay`), which must give
+  the same trajectory bit for bit (checked) and records the torque at every control step.
+
+Columns (t ≥ 2.4 s means "after the transient", the end of the paper's MSE window):
+
+* mean RMS e1: each case's mean over its seeds, then the mean over the cases;
+* **ratio to the best classic at equal or lower torque**: the classic row with the lowest mean
+  RMS e1 among the classic rows (without failures) whose mean RMS torque is ≤ this row's
+  (:func:`best_classic_at_or_below`); its worst case is the largest per-case ratio to that same
+  classic row;
+* mean RMS torque after the transient (all cases) and over the noise-free cases only;
+* start-up peak torque: the largest |torque| at t ≤ 2.4 s over the suite;
+* torque power above 50 Hz: the fraction of the applied torque's mean square after the
+  transient at frequencies above 50 Hz (Welch periodogram, :func:`torque_power_above`), mean
+  over the cases;
+* failures: episodes that left the state bounds (left out of the means; a failed case makes the
+  worst-case ratio infinite).
+
+Learned rows are mean ± std over their training seeds (each seed compared with the best classic
+at or below its own torque). The verdict line says which side wins at equal torque.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import json
 import math
 import time
 import warnings
+import zipfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 import fjm_gym  # noqa: F401
 from agents.heldout import HELDOUT_CASES, case_env_kwargs
-from agents.metrics import PAPER_DEFINITIONS, tracking_metrics
+from agents.metrics import PAPER_DEFINITIONS
 
 POLICY_DIR = Path(__file__).resolve().parent / "policies"
+MANIFEST = POLICY_DIR / "manifest.json"
 TRANSIENT_END = PAPER_DEFINITIONS.mse_window[1]  # s: RMS values after this (Table 1's MSE window ends here)
 STEADY_START = PAPER_DEFINITIONS.steady_start  # s: steady max |e1| from here on, as in Table 1
+HF_CUTOFF = 50.0  # Hz: the "torque power above" column
+POLICY_KINDS = ("residual", "scratch")
+ALGOS = ("sac", "td3", "ppo")
 
 
 @dataclass
 class EpisodeResult:
+    """One episode's figures (NaN when it failed)."""
+
     rms_e1: float
     steady_max: float
     rms_torque: float
     failed: bool
+    startup_peak: float = math.nan
+    hf_fraction: float = math.nan
 
 
-def _metrics(t: np.ndarray, e1: np.ndarray, u: np.ndarray, tu: np.ndarray, failed: bool) -> EpisodeResult:
-    if failed:
+# -- the torque spectrum -------------------------------------------------------------------------
+
+def torque_power_above(u: np.ndarray, dt: float, cutoff: float = HF_CUTOFF, segment_seconds: float = 0.8192) -> float:
+    """The fraction of the mean square of ``u`` (DC included) at frequencies above ``cutoff``.
+
+    Welch's periodogram (:func:`scipy.signal.welch`: Hann window, segments of
+    ``segment_seconds``, half overlap, no detrending, so the mean torque counts as power at
+    0 Hz), integrated above and over all frequencies.
+
+    :param u: torque samples, one per control period ``dt`` (s).
+    :param cutoff: Hz.
+    """
+    from scipy.signal import welch
+
+    u = np.asarray(u, dtype=float)
+    if u.ndim != 1 or u.size < 16 or not np.all(np.isfinite(u)):
+        raise ValueError(f"u must be a 1-D array of >= 16 finite samples, got shape {u.shape}")
+    nperseg = min(u.size, int(round(segment_seconds / dt)))
+    f, p = welch(u, fs=1.0 / dt, window="hann", nperseg=nperseg, detrend=False, scaling="density")
+    total = float(p.sum())
+    return float(p[f > cutoff].sum() / total) if total > 0 else 0.0
+
+
+def _from_trajectory(metrics: Mapping[str, np.ndarray], i: int, traj: Mapping[str, np.ndarray] | None,
+                     dt: float) -> EpisodeResult:
+    if metrics["diverged"][i]:
         return EpisodeResult(math.nan, math.nan, math.nan, True)
-    m = tracking_metrics(t, e1)
-    return EpisodeResult(rms_e1=m["rms_after"], steady_max=m["steady_max"],
-                         rms_torque=float(np.sqrt(np.mean(u[tu > TRANSIENT_END] ** 2))), failed=False)
+    hf = math.nan
+    if traj is not None:
+        u = traj["u"][:-1]  # the torque applied from each control step (the last point has none)
+        hf = torque_power_above(u[traj["t"][:-1] > TRANSIENT_END], dt)
+    return EpisodeResult(rms_e1=float(metrics["rms_after"][i]), steady_max=float(metrics["steady_max"][i]),
+                         rms_torque=float(metrics["rms_u_after"][i]), failed=False,
+                         startup_peak=float(metrics["max_abs_u_transient"][i]), hf_fraction=hf)
 
 
-def evaluate_classic(name: str, duration: float = 10.0) -> dict[str, list[EpisodeResult]]:
-    """Run a reference controller on every held-out case; ``{case: [result per seed]}``."""
-    import gymnasium as gym
+# -- classic controllers -------------------------------------------------------------------------
 
-    from agents import make_policy
-    from agents.closed_loop import simulate
+def _case_episodes(controller: str, controller_kwargs: Mapping[str, Any] | None = None):
+    from agents.batch import Episode
 
-    out = {}
+    episodes = []
     for case, (_, _, seeds) in HELDOUT_CASES.items():
-        env = gym.make("FJM-v0", **case_env_kwargs(case))
-        policy = make_policy(name, env)
-        n = int(round(duration / env.unwrapped.dt))
-        res = []
+        kwargs = case_env_kwargs(case)
+        scenario = kwargs.pop("scenario")
         for seed in seeds:
-            tr = simulate(policy, env, seed=seed, n_steps=n)
-            res.append(_metrics(tr.t, tr.e1, tr.u, tr.t[:-1], tr.diverged))
-        out[case] = res
+            episodes.append(Episode(controller, seed, scenario, config=kwargs,
+                                    controller_kwargs=dict(controller_kwargs or {}), labels={"case": case}))
+    return episodes
+
+
+def evaluate_classic(name: str, duration: float = 10.0, controller_kwargs: Mapping[str, Any] | None = None,
+                     workers: int | None = None) -> dict[str, list[EpisodeResult]]:
+    """Run a reference controller (``rbcfc``, ``cbc``, ``afcfc``; keyword arguments such as
+    ``{"preset": "tuned-2Nm"}``) on every held-out case; ``{case: [result per seed]}``."""
+    from agents.batch import run_batch
+
+    episodes = _case_episodes(name, controller_kwargs)
+    dt = 1e-4
+    res = run_batch(episodes, int(round(duration / dt)), record_every=1, workers=workers)
+    out: dict[str, list[EpisodeResult]] = {case: [] for case in HELDOUT_CASES}
+    for i, ep in enumerate(episodes):
+        out[ep.labels["case"]].append(_from_trajectory(res.metrics, i, res.trajectories[i], dt))
     return out
 
 
-def evaluate_residual(model, base: str = "rbcfc", residual: str = "alpha1", duration: float = 10.0,
-                      record_case: str | None = "paper") -> tuple[dict[str, list[EpisodeResult]], np.ndarray | None]:
-    """Run an SB3 model on FJMResidual-v0 for every held-out case and seed, batched.
+# -- learned controllers -------------------------------------------------------------------------
 
-    Returns per-case results and, for ``record_case``, the e1 at the end of every agent step.
-    """
+def policy_env_kwargs(entry: Mapping[str, Any]) -> dict[str, Any]:
+    """FJMResidual-v0 keywords of a manifest entry: ``base``, ``residual``, the action shaping it
+    was trained with (``action_every``, ``residual_scale``, ``action_filter`` from its ``args``,
+    train.py's meaning: 0 is the env's default) and ``base_kwargs`` (e.g. ``{"preset": ...}``;
+    the entry's own field, else its training ``args``). Reward weights, training noise and the
+    training start do not enter: the benchmark starts every episode at t = 0."""
     from fjm_gym.residual_env import FJMResidualEnv
 
-    episodes = [(case, seed) for case, (_, _, seeds) in HELDOUT_CASES.items() for seed in seeds]
-    envs = [FJMResidualEnv(base=base, residual=residual, **case_env_kwargs(case)) for case, _ in episodes]
-    obs = np.stack([env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, episodes)])
-    n = int(round(duration / envs[0].dt))
-    sum_e2 = np.zeros(len(envs))
-    sum_u2 = np.zeros(len(envs))
-    counts = np.zeros(len(envs))
-    steady_max = np.zeros(len(envs))
+    args = dict(entry.get("args") or {})
+    kwargs: dict[str, Any] = {"base": entry.get("base", args.get("base", "rbcfc")),
+                              "residual": entry.get("residual", args.get("residual", "alpha1"))}
+    accepted = inspect.signature(FJMResidualEnv.__init__).parameters
+    for key in ("action_every", "residual_scale", "action_filter"):
+        if key in args and args[key] and key in accepted:
+            kwargs[key] = args[key]
+    base_kwargs = entry.get("base_kwargs", args.get("base_kwargs"))
+    if isinstance(base_kwargs, str):
+        base_kwargs = json.loads(base_kwargs)
+    if base_kwargs:
+        if not isinstance(base_kwargs, Mapping):
+            raise ValueError(f"manifest entry {entry.get('file')!r}: base_kwargs must be a dict, got {base_kwargs!r}")
+        kwargs["base_kwargs"] = dict(base_kwargs)
+    for key, value in (entry.get("env_kwargs") or {}).items():  # explicit keywords win
+        kwargs[key] = value
+    return kwargs
+
+
+def _replay(env, n_steps: int, targets: np.ndarray):
+    """The :class:`agents.batch.ResidualReplay` of an FJMResidual-v0 episode whose agent set
+    ``targets`` (``action·residual_scale``, one per agent step)."""
+    from agents.batch import ResidualReplay
+
+    per_step = np.repeat(targets, env.action_every)[:n_steps]
+    shaped = env.action_filter > 0 or env.residual == "k1-scale"
+    coef = -math.expm1(-env.fjm.dt / env.action_filter) if env.action_filter > 0 else 1.0
+    k1 = float(env.base_policy.gains["k1"]) if env.residual == "k1-scale" else 0.0
+    return ResidualReplay(env.residual, per_step, coef if shaped else None, k1)
+
+
+def evaluate_residual(model, base: str = "rbcfc", residual: str = "alpha1", duration: float = 10.0,
+                      record_case: str | None = "paper", workers: int | None = None,
+                      **env_kwargs: Any) -> tuple[dict[str, list[EpisodeResult]], np.ndarray | None]:
+    """Run an SB3 model on FJMResidual-v0 for every held-out case and seed, batched, then replay
+    each episode's residual through the batch simulator for per-control-step torques.
+
+    :param env_kwargs: further FJMResidual-v0 keywords (``action_every``, ``base_kwargs``, …).
+    Returns per-case results and, for ``record_case``, the e1 at the end of every agent step.
+    """
+    from agents.batch import Episode, run_batch
+    from fjm_gym.residual_env import FJMResidualEnv
+
+    cases = [(case, seed) for case, (_, _, seeds) in HELDOUT_CASES.items() for seed in seeds]
+    envs = [FJMResidualEnv(base=base, residual=residual, **env_kwargs, **case_env_kwargs(case)) for case, _ in cases]
+    obs = np.stack([env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, cases)])
+    dt = envs[0].fjm.dt
+    every = envs[0].action_every
+    n_agent = int(round(duration / envs[0].dt))
+    n_steps = n_agent * every
+    targets = np.zeros((len(envs), n_agent))
+    e1_ends = np.full((len(envs), n_agent), np.nan)
     failed = np.zeros(len(envs), dtype=bool)
-    rec = [i for i, (c, _) in enumerate(episodes) if c == record_case][:1]
-    trace = np.full(n, np.nan) if rec else None
-    for k in range(n):
+    for k in range(n_agent):
         actions, _ = model.predict(obs, deterministic=True)
-        t_end = (k + 1) * envs[0].dt
         for i, env in enumerate(envs):
             if failed[i]:
                 continue
             o, _, terminated, _, info = env.step(actions[i])
             obs[i] = o
-            if trace is not None and i == rec[0]:
-                trace[k] = info["e1"]
-            if terminated:
-                failed[i] = True
-                continue
-            if t_end > TRANSIENT_END:
-                sum_e2[i] += info["e1_rms"] ** 2 * env.action_every
-                sum_u2[i] += info["torque_rms"] ** 2 * env.action_every
-                counts[i] += env.action_every
-            if t_end > STEADY_START:
-                steady_max[i] = max(steady_max[i], info["e1_max"])
+            targets[i, k] = info["residual"]
+            e1_ends[i, k] = info["e1"]
+            failed[i] = terminated
+    # The replay: same kernels, the residual as the env applied it; checked against the env's e1.
+    episodes = []
+    for i, ((case, seed), env) in enumerate(zip(cases, envs)):
+        kw = case_env_kwargs(case)
+        scenario = kw.pop("scenario")
+        controller_kwargs = dict(env_kwargs.get("base_kwargs") or {})
+        episodes.append(Episode(base, seed, scenario, config=kw, controller_kwargs=controller_kwargs,
+                                labels={"case": case}, residual=_replay(env, n_steps, targets[i])))
+    res = run_batch(episodes, n_steps, record_every=1, workers=workers)
     out: dict[str, list[EpisodeResult]] = {case: [] for case in HELDOUT_CASES}
-    for i, (case, _) in enumerate(episodes):
-        if failed[i]:
-            out[case].append(EpisodeResult(math.nan, math.nan, math.nan, True))
-        else:
-            out[case].append(EpisodeResult(float(np.sqrt(sum_e2[i] / counts[i])), float(steady_max[i]),
-                                           float(np.sqrt(sum_u2[i] / counts[i])), False))
+    for i, ep in enumerate(episodes):
+        tr = res.trajectories[i]
+        ends = tr["x"][every::every, 0] - tr["y_d"][every::every]
+        ok = ~np.isnan(e1_ends[i])
+        if failed[i]:  # the env's last e1 is of the state it kept; the replay records none after a divergence
+            ok[np.flatnonzero(ok)[-1]] = False
+        if bool(res.metrics["diverged"][i]) != bool(failed[i]) or not np.array_equal(ends[ok], e1_ends[i][ok]):
+            raise RuntimeError(f"the batch replay of a learned episode ({ep.labels['case']}, seed {ep.seed}) differs "
+                               "from FJMResidual-v0's trajectory: the two implementations of the residual disagree")
+        out[ep.labels["case"]].append(_from_trajectory(res.metrics, i, tr, dt))
+    trace = None
+    if record_case is not None:
+        rec = [i for i, (c, _) in enumerate(cases) if c == record_case][:1]
+        trace = e1_ends[rec[0]] if rec else None
     return out, trace
 
 
-def _suite_summary(per_case: dict[str, list[EpisodeResult]]) -> dict[str, float]:
-    """Suite means: each case's mean over its seeds, then the mean over cases (failed episodes
-    are left out of the means and counted in ``failures``)."""
-    keys = ("rms_e1", "steady_max", "rms_torque")
+def _check_zip(path: Path) -> None:
+    if not path.is_file():
+        raise FileNotFoundError(f"policy file {path} (listed in the manifest) does not exist")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"policy file {path} is not a zip archive (truncated or corrupt?); "
+                         "restore it from the repository or retrain it with the manifest's command")
+    with zipfile.ZipFile(path) as zf:
+        bad = zf.testzip()
+    if bad is not None:
+        raise ValueError(f"policy file {path} is corrupt (member {bad!r} fails its CRC); restore or retrain it")
+
+
+def read_manifest(manifest: Path = MANIFEST) -> list[dict[str, Any]]:
+    """The manifest's policy entries, validated (required keys, kinds, algorithms, files)."""
+    manifest = Path(manifest)
+    if not manifest.is_file():
+        raise FileNotFoundError(f"no policy manifest at {manifest}: the learned rows need it "
+                                "(run fjm-benchmark --no-learned for the classic rows only)")
+    try:
+        data = json.loads(manifest.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"policy manifest {manifest} is not valid JSON: {exc}") from exc
+    entries = data.get("policies") if isinstance(data, Mapping) else None
+    if not isinstance(entries, list):
+        raise ValueError(f"policy manifest {manifest} must hold {{'policies': [...]}}")
+    for j, entry in enumerate(entries):
+        where = f"policy manifest {manifest}, entry {j}"
+        if not isinstance(entry, Mapping) or not all(k in entry for k in ("file", "kind", "algo")):
+            raise ValueError(f"{where}: needs 'file', 'kind' and 'algo', got {entry!r}")
+        if entry["kind"] not in POLICY_KINDS:
+            raise ValueError(f"{where}: kind must be one of {POLICY_KINDS}, got {entry['kind']!r}")
+        if entry["algo"] not in ALGOS:
+            raise ValueError(f"{where}: algo must be one of {ALGOS}, got {entry['algo']!r}")
+        _check_zip(manifest.parent / entry["file"])
+    return entries
+
+
+def load_shipped(kind: str = "residual", manifest: Path = MANIFEST) -> list[tuple[str, object, dict]]:
+    """The policies of ``kind`` (``residual`` or ``scratch``) in ``manifest``, loaded:
+    ``(file, model, entry)``. A missing manifest or policy file, or a damaged zip, raises."""
+    from stable_baselines3 import PPO, SAC, TD3
+
+    if kind not in POLICY_KINDS:
+        raise ValueError(f"kind must be one of {POLICY_KINDS}, got {kind!r}")
+    algos = {"sac": SAC, "td3": TD3, "ppo": PPO}
+    manifest = Path(manifest)
+    out = []
+    for entry in read_manifest(manifest):
+        if entry["kind"] == kind:
+            path = manifest.parent / entry["file"]
+            try:
+                model = algos[entry["algo"]].load(path, device="cpu")
+            except (zipfile.BadZipFile, EOFError, KeyError) as exc:
+                raise ValueError(f"policy file {path} cannot be loaded as an SB3 {entry['algo'].upper()} model "
+                                 f"(truncated or corrupt?): {exc}") from exc
+            out.append((entry["file"], model, dict(entry)))
+    return out
+
+
+def learned_label(entry: Mapping[str, Any]) -> str:
+    """The row a manifest entry belongs to (its seeds are grouped under it)."""
+    if entry.get("label"):
+        return str(entry["label"])
+    kw = policy_env_kwargs(entry)
+    algo = entry["algo"].upper()
+    if entry["kind"] == "scratch" or kw["base"] == "none":
+        label = f"{algo} from scratch"
+    else:
+        preset = (kw.get("base_kwargs") or {}).get("preset")
+        label = f"{kw['base'].upper()} {preset or '(paper gains)'} + {algo} residual on {kw['residual']}"
+    from fjm_gym.residual_env import FJMResidualEnv
+
+    defaults = {k: p.default for k, p in inspect.signature(FJMResidualEnv.__init__).parameters.items()}
+    extras = [f"{k}={v}" for k, v in sorted(kw.items())
+              if k not in ("base", "residual", "base_kwargs") and defaults.get(k, inspect.Parameter.empty) != v]
+    others = {k: v for k, v in (kw.get("base_kwargs") or {}).items() if k != "preset"}
+    extras += [f"{k}={v}" for k, v in sorted(others.items())]
+    return label + (f" ({', '.join(extras)})" if extras else "")
+
+
+# -- summaries and the equal-torque rule ----------------------------------------------------------
+
+def _noisy_cases() -> set[str]:
+    return {case for case in HELDOUT_CASES if case_env_kwargs(case).get("noise_std")}
+
+
+def suite_summary(per_case: Mapping[str, list[EpisodeResult]]) -> dict[str, float]:
+    """Suite figures of one run: means over the cases of each case's mean over its seeds (failed
+    episodes left out and counted in ``failures``); ``startup_peak`` is the suite's maximum."""
+    noisy = _noisy_cases()
+
+    def case_means(key: str, cases=None) -> list[float]:
+        return [float(np.nanmean([getattr(r, key) for r in rs])) for c, rs in per_case.items()
+                if cases is None or c in cases]
+
     with _quiet_nan():  # a case whose every seed failed is NaN
-        summary = {k: float(np.nanmean([np.nanmean([getattr(r, k) for r in rs]) for rs in per_case.values()]))
-                   for k in keys}
+        summary = {k: float(np.nanmean(case_means(k))) for k in ("rms_e1", "steady_max", "rms_torque", "hf_fraction")}
+        summary["rms_torque_noise_free"] = float(np.nanmean(case_means("rms_torque", set(per_case) - noisy)))
+        summary["startup_peak"] = float(np.nanmax(case_means("startup_peak")))
     summary["failures"] = int(sum(r.failed for rs in per_case.values() for r in rs))
     return summary
 
 
-def load_shipped(kind: str = "residual") -> list[tuple[str, object]]:
-    """The committed policies of ``kind`` (``residual`` or ``scratch``) with their manifests."""
-    from stable_baselines3 import PPO, SAC, TD3
+_suite_summary = suite_summary  # the earlier name
 
-    manifest_path = POLICY_DIR / "manifest.json"
-    if not manifest_path.exists():
-        return []
-    manifest = json.loads(manifest_path.read_text())
-    algos = {"sac": SAC, "td3": TD3, "ppo": PPO}
-    out = []
-    for entry in manifest["policies"]:
-        if entry["kind"] == kind:
-            out.append((entry["file"], algos[entry["algo"]].load(POLICY_DIR / entry["file"], device="cpu"), entry))
-    return out
+
+def best_classic_at_or_below(torque: float, classic: Mapping[str, Mapping[str, float]]) -> str | None:
+    """The equal-torque reference of a row whose mean RMS torque is ``torque``: among the
+    ``classic`` rows (``{label: {"rms_e1": …, "rms_torque": …, "failures": …}}``) without failures
+    and with ``rms_torque <= torque``, the one with the lowest mean RMS e1 (ties: the lower
+    torque, then the label). None when no classic row spends that little."""
+    eligible = [(v["rms_e1"], v["rms_torque"], label) for label, v in classic.items()
+                if not v.get("failures") and v["rms_torque"] <= torque and math.isfinite(v["rms_e1"])]
+    return min(eligible)[2] if eligible else None
+
+
+def case_means(per_case: Mapping[str, list[EpisodeResult]]) -> dict[str, float]:
+    """Each case's mean RMS e1 over its seeds (NaN if any seed failed)."""
+    return {c: (math.nan if any(r.failed for r in rs) else float(np.mean([r.rms_e1 for r in rs])))
+            for c, rs in per_case.items()}
+
+
+def equal_torque_ratios(per_case: Mapping[str, list[EpisodeResult]], reference: Mapping[str, list[EpisodeResult]]
+                        ) -> tuple[float, float]:
+    """(mean RMS e1 ratio, worst per-case ratio) of a run to its reference classic run; a failed
+    case makes the worst case infinite."""
+    ours, theirs = case_means(per_case), case_means(reference)
+    ratios = [ours[c] / theirs[c] if math.isfinite(ours[c]) else math.inf for c in per_case]
+    return suite_summary(per_case)["rms_e1"] / suite_summary(reference)["rms_e1"], max(ratios)
+
+
+# -- the command ------------------------------------------------------------------------------
+
+CLASSIC, LEARNED = "classic", "learned"
+
+
+def _fmt(values: Sequence[float], digits: int = 3) -> str:
+    values = [v for v in values if not (isinstance(v, float) and math.isnan(v))]
+    if not values:
+        return "n/a"
+    if any(math.isinf(v) for v in values):
+        return "inf"
+    return f"{np.mean(values):.{digits}g}" + (f" ± {np.std(values):.2g}" if len(values) > 1 else "")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="fjm-benchmark", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="benchmark_results", help="output folder (default: benchmark_results)")
     parser.add_argument("--duration", type=float, default=10.0, help="episode length in s (default: 10)")
     parser.add_argument("--no-learned", action="store_true", help="evaluate the classic controllers only")
+    parser.add_argument("--manifest", default=str(MANIFEST), help="policy manifest (default: the shipped one)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--workers", type=int, default=None, help="simulator threads (default: all cores)")
     args = parser.parse_args(argv)
     if args.duration <= STEADY_START:
         parser.error(f"--duration must exceed {STEADY_START} s (the steady stage starts there)")
+    t0 = time.perf_counter()
+    learned = []
+    if not args.no_learned:
+        try:  # before any work: a broken manifest stops the run with its message
+            learned = [(learned_label(e), m, e) for kind in POLICY_KINDS
+                       for _, m, e in load_shipped(kind, Path(args.manifest))]
+        except (FileNotFoundError, ValueError) as exc:
+            parser.exit(2, f"fjm-benchmark: error: {exc}\n")
     import torch
     from tqdm import tqdm
 
+    from agents.presets import available_presets, load_preset
+
     torch.set_num_threads(1)
-    t0 = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    jobs: list[tuple[str, str, Any]] = [("RBCFC (paper gains)", CLASSIC, ("rbcfc", {}))]
+    presets = [load_preset(name) for name in available_presets()]
+    presets.sort(key=lambda p: (p["controller"], p.get("budgets", {}).get("rms_torque_Nm", math.inf), p["name"]))
+    for preset in presets:  # by controller, then torque budget
+        name = preset["name"]
+        jobs.append((f"{preset['controller'].upper()} {name}", CLASSIC, (preset["controller"], {"preset": name})))
+    jobs += [("CBC (paper gains)", CLASSIC, ("cbc", {})), ("AFCFC (paper gains)", CLASSIC, ("afcfc", {}))]
+    jobs += [(label, LEARNED, (model, entry)) for label, model, entry in learned]
     rows: dict[str, list[dict[str, list[EpisodeResult]]]] = {}
-    jobs = [("RBCFC", "classic", "rbcfc"), ("CBC", "classic", "cbc"), ("AFCFC", "classic", "afcfc")]
-    if not args.no_learned:
-        jobs += [("RBCFC + residual", "residual", m) for m in load_shipped("residual")]
-        jobs += [("from scratch", "scratch", m) for m in load_shipped("scratch")]
-    traces = {}
-    for label, kind, what in tqdm(jobs, desc="held-out suite", unit="policy"):
-        if kind == "classic":
-            res = evaluate_classic(what, args.duration)
+    kinds: dict[str, str] = {}
+    traces: dict[str, np.ndarray] = {}
+    for label, kind, what in tqdm(jobs, desc="held-out suite", unit="controller"):
+        if kind == CLASSIC:
+            res = evaluate_classic(what[0], args.duration, what[1], workers=args.workers)
         else:
-            _, model, entry = what
-            res, trace = evaluate_residual(model, base=entry["base"], residual=entry["residual"], duration=args.duration)
-            traces.setdefault(label, trace)
+            model, entry = what
+            kw = policy_env_kwargs(entry)
+            res, trace = evaluate_residual(model, duration=args.duration, workers=args.workers, **kw)
+            if trace is not None:
+                traces.setdefault(label, trace)
         rows.setdefault(label, []).append(res)
-
-    def fmt(values: list[float]) -> str:
-        values = [v for v in values if not math.isnan(v)]
-        if not values:
-            return "n/a"
-        return f"{np.mean(values):.3g}" + (f" ± {np.std(values):.2g}" if len(values) > 1 else "")
-
-    base_rms = _suite_summary(rows["RBCFC"][0])["rms_e1"]
-    lines = ["| controller | runs | mean RMS e1 (rad), t ≥ 2.4 s | vs RBCFC | steady max abs e1 (rad), t ≥ 5 s | RMS torque (N·m), t ≥ 2.4 s | failures |",
-             "|---|---|---|---|---|---|---|"]
-    for label, results in rows.items():
-        sums = [_suite_summary(r) for r in results]
-        rms = [s["rms_e1"] for s in sums]
-        lines.append(f"| {label} | {len(results)} | {fmt(rms)} | {fmt([v / base_rms for v in rms])} | "
-                     f"{fmt([s['steady_max'] for s in sums])} | {fmt([s['rms_torque'] for s in sums])} | "
-                     f"{sum(s['failures'] for s in sums)} |")
-    table = "\n".join(lines)
-    case_lines = ["| case | " + " | ".join(rows) + " |", "|---|" + "---|" * len(rows)]
-    for case in HELDOUT_CASES:
-        cells = []
-        for label, results in rows.items():
-            vals = [np.mean([r.rms_e1 for r in res[case]]) for res in results]
-            cells.append(fmt(vals))
-        case_lines.append(f"| {case} | " + " | ".join(cells) + " |")
-    case_table = "\n".join(case_lines)
-    print("\nHeld-out suite (" + ", ".join(HELDOUT_CASES) + f"), {args.duration:g} s episodes; "
-          "mean ± std over training seeds where there are several:\n")
-    print(table)
-    print("\nRMS e1 (rad, t ≥ 2.4 s) per held-out case:\n")
-    print(case_table)
-    verdict = _residual_verdict(rows)
-    if verdict:
-        print("\n" + verdict)
-        case_table += "\n\n" + verdict
-    (out / "benchmark.md").write_text(table + "\n\n" + case_table + "\n")
-    with (out / "benchmark.csv").open("w") as f:
-        f.write("controller,run,case,seed_index,rms_e1,steady_max,rms_torque,failed\n")
-        for label, results in rows.items():
-            for run, res in enumerate(results):
-                for case, eps in res.items():
-                    for j, r in enumerate(eps):
-                        f.write(f"{label},{run},{case},{j},{r.rms_e1},{r.steady_max},{r.rms_torque},{int(r.failed)}\n")
+        kinds[label] = kind
+    report = build_report(rows, kinds, args.duration)
+    print("\n" + report["text"])
+    (out / "benchmark.md").write_text(report["markdown"])
+    _write_csv(rows, out / "benchmark.csv")
     if not args.no_plots:
-        _plots(rows, traces, out)
+        _plots(rows, kinds, report["summaries"], traces, out,
+               {label: what for label, kind, what in jobs if kind == CLASSIC})
     print(f"\nwrote {out}/benchmark.md, benchmark.csv{', plots' if not args.no_plots else ''}; "
           f"wall time {time.perf_counter() - t0:.1f} s")
     return 0
 
 
-def _residual_verdict(rows) -> str:
-    """Issue 4's goal, stated: mean RMS e1 vs RBCFC, and every case where a residual is worse."""
-    if "RBCFC + residual" not in rows:
-        return ""
-    base = rows["RBCFC"][0]
-    base_mean = _suite_summary(base)["rms_e1"]
-    ratios = [_suite_summary(r)["rms_e1"] / base_mean for r in rows["RBCFC + residual"]]
-    worse = []
-    for run, res in enumerate(rows["RBCFC + residual"]):
-        for case, eps in res.items():
-            ours = np.mean([r.rms_e1 for r in eps])
-            theirs = np.mean([r.rms_e1 for r in base[case]])
-            if not ours <= theirs:  # NaN (a failure) counts as worse
-                worse.append(f"{case} (training seed #{run + 1}: {ours / theirs:.2f}x)")
-    lines = [f"RBCFC + residual vs RBCFC, mean RMS e1 over the suite: {', '.join(f'{r:.2f}' for r in ratios)} "
-             f"per training seed (mean {np.mean(ratios):.2f}, i.e. {100 * (1 - np.mean(ratios)):.0f} % lower)."]
-    lines.append("Cases where a residual is worse than RBCFC alone: " + ("; ".join(worse) if worse else "none") + ".")
-    return "\n".join(lines)
+def build_report(rows: Mapping[str, list[Mapping[str, list[EpisodeResult]]]], kinds: Mapping[str, str],
+                 duration: float) -> dict[str, Any]:
+    """Tables, verdict and per-run summaries (``summaries[label][run]``) of the benchmark."""
+    summaries = {label: [suite_summary(r) for r in runs] for label, runs in rows.items()}
+    classic = {label: s[0] for label, s in summaries.items() if kinds[label] == CLASSIC}
+    refs: dict[str, list[str | None]] = {}
+    ratios: dict[str, list[tuple[float, float]]] = {}
+    for label, runs in rows.items():
+        refs[label], ratios[label] = [], []
+        for run, s in zip(runs, summaries[label]):
+            ref = best_classic_at_or_below(s["rms_torque"], classic)
+            refs[label].append(ref)
+            ratios[label].append(equal_torque_ratios(run, rows[ref][0]) if ref is not None else (math.nan, math.nan))
+    head = ("| controller | runs | mean RMS e1 (rad) | vs best classic at ≤ its torque | worst case vs it | "
+            "that classic | RMS torque (N·m) | RMS torque, noise-free cases (N·m) | start-up peak torque (N·m) | "
+            "torque power > 50 Hz | failures |")
+    lines = [head, "|" + "---|" * 11]
+    for label, runs in rows.items():
+        s = summaries[label]
+        rs = ratios[label]
+        ref_names = sorted({r for r in refs[label] if r is not None}) or ["none at ≤ this torque"]
+        worst = max((w for _, w in rs), default=math.nan)
+        lines.append(f"| {label} | {len(runs)} | {_fmt([x['rms_e1'] for x in s])} | {_fmt([m for m, _ in rs])} | "
+                     f"{_fmt([worst])} | {', '.join(ref_names)} | {_fmt([x['rms_torque'] for x in s])} | "
+                     f"{_fmt([x['rms_torque_noise_free'] for x in s])} | {_fmt([x['startup_peak'] for x in s])} | "
+                     f"{_fmt([x['hf_fraction'] for x in s], 2)} | {sum(x['failures'] for x in s)} |")
+    table = "\n".join(lines)
+    case_lines = ["| case | " + " | ".join(rows) + " |", "|---|" + "---|" * len(rows)]
+    for case in HELDOUT_CASES:
+        cells = [_fmt([float(np.mean([r.rms_e1 for r in res[case]])) for res in runs]) for runs in rows.values()]
+        case_lines.append(f"| {case} | " + " | ".join(cells) + " |")
+    case_table = "\n".join(case_lines)
+    verdict = verdict_line(rows, kinds, summaries, refs, ratios)
+    intro = (f"Held-out suite ({', '.join(HELDOUT_CASES)}), {duration:g} s episodes from t = 0; RMS values and "
+             f"torque spectra after the transient (t > {TRANSIENT_END:g} s), start-up peak over t ≤ {TRANSIENT_END:g} s; "
+             "learned rows: mean ± std over training seeds. \"vs best classic at ≤ its torque\": the ratio of mean "
+             "RMS e1 to the classic row with the lowest mean RMS e1 among those (without failures) whose mean RMS "
+             "torque is at most this row's; \"worst case\": the largest per-case ratio to that row (worst seed).")
+    text = (intro + "\n\n" + table + "\n\nRMS e1 (rad, t > 2.4 s) per held-out case:\n\n" + case_table
+            + "\n\n" + verdict)
+    markdown = ("Produced by `fjm-benchmark --out docs/benchmark`.\n\n" + text + "\n\n![RMS e1 vs RMS torque](pareto.png)\n")
+    return {"text": text, "markdown": markdown, "verdict": verdict, "summaries": summaries, "refs": refs,
+            "ratios": ratios}
 
 
-def _plots(rows, traces, out: Path) -> None:
+def verdict_line(rows, kinds, summaries, refs, ratios) -> str:
+    """The plain verdict: does any learned controller beat the best classic at equal or lower torque?"""
+    learned = [label for label in rows if kinds[label] == LEARNED]
+    if not learned:
+        return "Verdict: no learned controller was evaluated (no manifest entries, or --no-learned)."
+    scored = []
+    for label in learned:
+        means = [m for m, _ in ratios[label]]
+        if any(r is None for r in refs[label]):
+            continue
+        scored.append((float(np.mean(means)), label))
+    if not scored:
+        return ("Verdict: no learned controller spends as little torque as any classic row, so none can be compared "
+                "at equal torque; the classic side wins by default.")
+    best_ratio, best = min(scored)
+    per_seed = [m for m, _ in ratios[best]]
+    worst = max(w for _, w in ratios[best])
+    ref = ", ".join(sorted(set(refs[best])))
+    torque = np.mean([s["rms_torque"] for s in summaries[best]])
+    # Learned control wins only if every training seed beats its classic reference on the suite mean.
+    if max(per_seed) < 1.0:
+        winner = "the learned controller wins"
+    elif best_ratio >= 1.0:
+        winner = "the classic controller wins"
+    else:
+        winner = "neither wins clearly (the best learned controller is better on average but not for every seed)"
+    seeds = ", ".join(f"{r:.2f}" for r in per_seed)
+    return (f"Verdict: at equal or lower RMS torque, {winner}. The best learned controller, {best} "
+            f"({len(rows[best])} seed(s), {torque:.3g} N·m), has {best_ratio:.2f}× (per seed: {seeds}) the mean RMS "
+            f"e1 of {ref}, the best classic at or below its torque, and up to {worst:.2f}× on a single case; the bar "
+            f"for learned control to earn its place is ≤ 0.70× with no case above 1.05×: "
+            f"{'met' if best_ratio <= 0.7 and worst <= 1.05 else 'not met'}.")
+
+
+def _write_csv(rows, path: Path) -> None:
+    with path.open("w") as f:
+        f.write("controller,run,case,seed_index,rms_e1,steady_max,rms_torque,startup_peak,hf_fraction,failed\n")
+        for label, results in rows.items():
+            for run, res in enumerate(results):
+                for case, eps in res.items():
+                    for j, r in enumerate(eps):
+                        f.write(f"\"{label}\",{run},{case},{j},{r.rms_e1},{r.steady_max},{r.rms_torque},"
+                                f"{r.startup_peak},{r.hf_fraction},{int(r.failed)}\n")
+
+
+def classic_front(points: Sequence[tuple[float, float, str]]) -> list[tuple[float, float, str]]:
+    """The Pareto front of ``(rms_torque, rms_e1, label)`` points: those no other point beats on
+    both (sorted by torque)."""
+    front, best = [], math.inf
+    for torque, e1, label in sorted(points):
+        if e1 < best:
+            front.append((torque, e1, label))
+            best = e1
+    return front
+
+
+def _plots(rows, kinds, summaries, traces, out: Path, classic_specs: Mapping[str, tuple[str, dict]]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # RMS e1 against RMS torque, log axes: the classic front and the learned points.
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    points = [(s[0]["rms_torque"], s[0]["rms_e1"], label) for label, s in summaries.items()
+              if kinds[label] == CLASSIC and not s[0]["failures"]]
+    front = classic_front(points)
+    right = max(x["rms_torque"] for s in summaries.values() for x in s if math.isfinite(x["rms_torque"])) * 2
+    ax.step([p[0] for p in front] + [right], [p[1] for p in front] + [front[-1][1]], where="post", color="0.3",
+            lw=1.2, label="classic Pareto front (best classic at ≤ torque)")
+    for torque, e1, label in points:
+        ax.plot(torque, e1, "s", ms=7, label=label)
+    for label, s in summaries.items():
+        if kinds[label] != LEARNED:
+            continue
+        xs = np.array([x["rms_torque"] for x in s])
+        ys = np.array([x["rms_e1"] for x in s])
+        ax.errorbar(xs.mean(), ys.mean(), xerr=xs.std() if len(s) > 1 else None,
+                    yerr=ys.std() if len(s) > 1 else None, fmt="o", ms=7, capsize=3, label=f"{label} (seeds: ×)")
+        ax.plot(xs, ys, "x", color=ax.lines[-1].get_color() if ax.lines else None, ms=5)
+    ax.set_xscale("log")
+    ax.set_xlabel("mean RMS torque (N·m), t > 2.4 s")
+    ax.set_ylabel("mean RMS e1 (rad), t > 2.4 s")
+    ax.grid(True, which="both", alpha=0.3)
+    _save(fig, ax, "Held-out suite: tracking error against torque (fjm-benchmark)", out / "pareto.png", legend_size=6)
+
     cases = list(HELDOUT_CASES)
-    fig, ax = plt.subplots(figsize=(11, 4.5))
+    fig, ax = plt.subplots(figsize=(12, 4.8))
     width = 0.8 / len(rows)
     for j, (label, results) in enumerate(rows.items()):
         vals = np.array([[np.mean([r.rms_e1 for r in res[c]]) for c in cases] for res in results])
@@ -261,36 +587,36 @@ def _plots(rows, traces, out: Path) -> None:
             err = np.nanstd(vals, axis=0) if len(results) > 1 else None
         ax.bar(np.arange(len(cases)) + (j - (len(rows) - 1) / 2) * width, mean, width, yerr=err, label=label)
     ax.set_xticks(np.arange(len(cases)), cases, rotation=25, ha="right")
-    ax.set_ylabel("RMS e1 (rad), t ≥ 2.4 s")
-    _save(fig, ax, "Held-out suite: classic vs learned (fjm-benchmark)", out / "heldout_rms_e1.png")
+    ax.set_ylabel("RMS e1 (rad), t > 2.4 s")
+    _save(fig, ax, "Held-out suite: classic vs learned (fjm-benchmark)", out / "heldout_rms_e1.png", legend_size=6)
     if not traces:
         return
-    import gymnasium as gym
+    from agents.batch import Episode, run_batch
 
-    from agents import RBCFC
-    from agents.closed_loop import simulate
-
-    env = gym.make("FJM-v0", **case_env_kwargs("paper"))
     n = len(next(iter(traces.values())))
     every = 10
-    base = simulate(RBCFC(env), env, seed=0, n_steps=n * every)
-    t = np.arange(1, n + 1) * every * env.unwrapped.dt
     fig, ax = plt.subplots(figsize=(9, 3.8))
-    ax.plot(t, np.abs(base.e1[every::every]), lw=0.8, label="RBCFC")
+    for label, (controller, kwargs) in classic_specs.items():
+        if controller != "rbcfc":
+            continue
+        tr = run_batch([Episode(controller, 0, "paper", controller_kwargs=kwargs)], n * every,
+                       record_every=every).trajectories[0]
+        ax.plot(tr["t"][1:], np.abs(tr["x"][1:, 0] - tr["y_d"][1:]), lw=0.8, label=label)
+    t = np.arange(1, n + 1) * every * 1e-4
     for label, trace in traces.items():
         ax.plot(t, np.abs(trace), lw=0.8, label=label)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("|e1| (rad)")
-    _save(fig, ax, "Paper scenario: |e1| with and without the learned residual (fjm-benchmark)",
-          out / "paper_e1_residual.png")
+    _save(fig, ax, "Paper scenario: |e1|, classic and learned (fjm-benchmark)", out / "paper_e1_residual.png",
+          legend_size=6)
 
 
-def _save(fig, ax, title: str, path: Path) -> None:
+def _save(fig, ax, title: str, path: Path, legend_size: int = 8) -> None:
     import matplotlib.pyplot as plt
 
     ax.set_yscale("log")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=legend_size)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -302,3 +628,7 @@ def _quiet_nan():
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         yield
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -22,6 +22,7 @@ import numpy as np
 from agents.command_filter import command_filter_matrices, command_filter_step
 from agents.compensation import compensation_matrices, compensation_step
 from agents.policy import ReferencePolicy
+from agents.presets import accepts_preset
 from agents.reso import reso_decay, reso_estimate, reso_step
 from agents.signals import (
     SIG_A1, SIG_A2, SIG_A3, SIG_D1, SIG_D2, SIG_E1, SIG_E2, SIG_E3, SIG_E4, SIG_V1, SIG_V2, SIG_V3,
@@ -127,6 +128,8 @@ class RBCFC(ReferencePolicy):
 
     :param env: an FJM env (or a wrapper of one); its nominal parameters, ``dt`` and ``u_max``
         are used unless given.
+    :param preset: a gain preset's name (:mod:`agents.presets`, e.g. ``"tuned-2Nm"``): its gains
+        replace the defaults below; gains given explicitly override the preset's.
     :param k1: backstepping gain (Section 5: 7).
     :param k2: backstepping gain (25).
     :param k3: backstepping gain (8).
@@ -143,6 +146,7 @@ class RBCFC(ReferencePolicy):
 
     kind = "rbcfc"
 
+    @accepts_preset
     def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
                  omega_n: float = 1100.0, zeta: float = 0.8, beta1: float = 50.0, beta2: float = 50.0,
                  scf_init: str = "zero", xi4_rate: str = "printed", **model) -> None:
@@ -167,3 +171,4 @@ class RBCFC(ReferencePolicy):
         c4 = k4 / p.J if xi4_rate == "lyapunov" else k4
         c[C_COMP:C_COMP + 28] = compensation_matrices((k1, k2 / p.I, k3, c4), p.K / p.I, self.dt)
         self.constants = c
+        self._check_sampling()
