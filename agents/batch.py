@@ -50,6 +50,7 @@ from fjm_gym.dynamics import (
 )
 from fjm_gym.env import FJMEnv
 from fjm_gym.references import evaluate_reference
+from fjm_gym.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_inputs
 from fjm_gym.step_kernel import OUT_SIZE, is_diverged, measure
 
 __all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run_batch", "episode_grid", "run_episode", "METRICS", "default_workers"]
@@ -72,7 +73,7 @@ METRICS = ("t_s", "mse", "steady_max", "rms_steady", "rms_after", "max_abs_u", "
 def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, dt, n_sub, noise, noisy, noise_std,
                 terms, ref0, n_steps, mse_lo, mse_hi, steady_start, settle_fraction,
                 rec_every, rec_x, rec_yd, rec_d, rec_u, metrics,
-                res_channel=-1, res_target=_NO_RESIDUAL, res_shaped=False, res_filt_coef=1.0, res_k1=0.0):
+                res_channel=-1, res_target=_NO_RESIDUAL, res_filt_coef=1.0, res_k1=0.0, res_k1_limit=math.inf):
     """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
 
     :param kind: controller id (:data:`agents.controller_kernels.KIND_IDS`); ``s`` its state,
@@ -85,11 +86,10 @@ def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, d
     :param rec_every: record every ``rec_every``-th time point into ``rec_*`` (0: none); row j
         is time ``j·rec_every·dt``: state, y_d, (d1, d2), and the torque applied from then.
     :param metrics: output, :data:`METRICS` (NaN where a window was not reached).
-    :param res_channel: a learned residual replayed into the controller, as FJMResidual-v0 applies
-        it (:func:`fjm_gym.residual_kernel.shaped_control_steps`): -1 none, 0 added to α1, 1
-        added to the torque, 2 ``ln`` of a factor on k1 (``res_k1``); ``res_target[k]`` is the
-        agent's residual held at step ``k``, passed through the first-order lag
-        ``f += res_filt_coef·(target − f)`` when ``res_shaped``.
+    :param res_channel: a learned residual replayed into the controller exactly as FJMResidual-v0
+        applies it (:func:`fjm_gym.residual_kernel.residual_inputs`, with ``res_filt_coef``,
+        ``res_k1``, ``res_k1_limit``): -1 none, else the channel; ``res_target[k]`` is the agent's
+        residual held at step ``k``.
     Every array must be C-contiguous (they are read through borrowed views).
     Returns the number of steps completed (< ``n_steps`` when the plant left its bounds, or
     when a controller output that is not finite made the state non-finite; the env would
@@ -158,17 +158,8 @@ def run_episode(kind, s, c, u_max, x, p, w2_in, dist_terms, dist_scale, bound, d
         a1_res = 0.0
         u_res = 0.0
         if res_channel >= 0:
-            if res_shaped:
-                filt = filt + res_filt_coef * (res_target[k] - filt)
-                f = filt
-            else:
-                f = res_target[k]
-            if res_channel == 0:
-                a1_res = f
-            elif res_channel == 1:
-                u_res = f
-            else:
-                a1_res = -(math.exp(f) - 1.0) * res_k1 * (meas[0] - meas[4])
+            a1_res, u_res, filt = residual_inputs(res_channel, res_target[k], filt, res_filt_coef, res_k1,
+                                                  res_k1_limit, meas[0] - meas[4])
         u = controller_act_sin(kind, s, c, meas_x, sin_m, meas_r, a1_res, u_res, u_max)
         b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
         if rec_every > 0 and k % rec_every == 0:
@@ -267,7 +258,7 @@ class Episode:
 
 
 #: :class:`ResidualReplay` channels, as FJMResidual-v0's ``residual`` option names them.
-RESIDUAL_CHANNELS = {"alpha1": 0, "torque": 1, "k1-scale": 2}
+RESIDUAL_CHANNELS = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}
 
 
 @dataclass(frozen=True)
@@ -277,16 +268,19 @@ class ResidualReplay:
     :param channel: ``"alpha1"``, ``"torque"`` or ``"k1-scale"`` (:data:`RESIDUAL_CHANNELS`).
     :param target: the residual the agent set, per control step (``n_steps`` values: each
         agent step's ``action·residual_scale`` repeated over its control steps).
-    :param filter_coef: None: the target is applied as it is (held); a number in (0, 1]: the
+    :param filter_coef: None or 1: the target is applied as it is (held); a number in (0, 1): the
         first-order lag ``f += filter_coef·(target − f)`` from f = 0 (FJMResidual-v0 with
-        ``action_filter`` > 0, or ``k1-scale``).
+        ``action_filter`` > 0).
     :param k1: the base's k1 (``k1-scale`` only).
+    :param k1_limit: the clip (rad/s) of the change ``k1-scale`` makes to α1 (FJMResidual-v0's
+        ``k1_scale_limit``; ∞: none).
     """
 
     channel: str
     target: np.ndarray
     filter_coef: float | None = None
     k1: float = 0.0
+    k1_limit: float = math.inf
 
     def __post_init__(self) -> None:
         if self.channel not in RESIDUAL_CHANNELS:
@@ -297,6 +291,8 @@ class ResidualReplay:
         object.__setattr__(self, "target", target)
         if self.filter_coef is not None and not 0.0 < self.filter_coef <= 1.0:
             raise ValueError(f"filter_coef must be None or in (0, 1], got {self.filter_coef!r}")
+        if not self.k1_limit > 0.0:
+            raise ValueError(f"k1_limit must be a number > 0 (rad/s; inf: no limit), got {self.k1_limit!r}")
 
 
 @dataclass
@@ -453,8 +449,8 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
                 defs.mse_window[1], defs.steady_start,
                 defs.settle_fraction, record_every, rec_x, rec_yd, rec_d, rec_u, metrics,
                 -1 if res is None else RESIDUAL_CHANNELS[res.channel], _NO_RESIDUAL if res is None else res.target,
-                res is not None and res.filter_coef is not None,
-                1.0 if res is None or res.filter_coef is None else res.filter_coef, 0.0 if res is None else res.k1)
+                1.0 if res is None or res.filter_coef is None else res.filter_coef, 0.0 if res is None else res.k1,
+                math.inf if res is None else res.k1_limit)
     trajectory = None
     if record_every:
         trajectory = {"t": (np.arange(m) * record_every) * ki["dt"], "x": rec_x, "y_d": rec_yd, "d": rec_d, "u": rec_u}

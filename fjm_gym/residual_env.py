@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -10,13 +12,33 @@ import numpy as np
 from gymnasium import spaces
 
 from fjm_gym.env import FJMEnv, action_to_float
-from fjm_gym.residual_kernel import residual_agent_step, residual_observation
+from fjm_gym.residual_kernel import (
+    CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step, residual_observation,
+)
 from fjm_gym.step_kernel import NOISE_BLOCK, OUT_E1, OUT_SIZE, observe
 
 __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
 
-RESIDUAL_MODES = ("alpha1", "torque")
+RESIDUAL_MODES = ("alpha1", "torque", "k1-scale")
+#: Bases whose α1 law is ``−k1 e1 + ẏ_d`` with a k1 that ``residual="k1-scale"`` can schedule.
+K1_SCALE_BASES = ("rbcfc", "afcfc")
 BASES = ("rbcfc", "cbc", "afcfc", "none")
+#: Upper bound of ``action_every`` (control steps per agent step; 100 s at 10 kHz).
+MAX_ACTION_EVERY = 1_000_000
+#: Upper bound (s) of ``start_time_max`` and of the reset option ``start_time``: a reset runs the
+#: base controller up to it (10⁷ control steps at 10 kHz, a few seconds).
+MAX_START_TIME = 1000.0
+#: Keys of ``reset(options=...)``: FJM-v0's and the start time.
+RESET_OPTIONS = ("x0", "x0_spread", "start_time")
+#: ``reward_baseline`` values: the plain reward, or the reward relative to a shadow base-only run.
+REWARD_BASELINES = ("none", "base")
+
+
+def _finite(value: Any) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int beyond float64
+        return False
 
 #: Entries of the agent's observation (all measured or computed by the base; no clock).
 OBSERVATION_NAMES = (
@@ -29,8 +51,14 @@ OBSERVATION_NAMES = (
     "d̂1 / 10 rad/s²", "d̂2 / 100 rad/s²",  # base observer estimates (0 for CBC and none)
     "slog(Δd̂1 / 1e-2)", "slog(Δd̂2 / 1e-1)",  # change of the estimates over the last agent step
     "slog(u_base / 1 N·m)",  # the base controller's own torque at the last control step
-    "previous action",
+    "previous action",  # with action_filter > 0: the applied (filtered) action, in action units
 )
+
+#: Entries of the observation with ``observation="reference"``: the reference and the previous
+#: action only, i.e. a policy that can learn a feed-forward and nothing that reacts to the plant.
+REFERENCE_OBSERVATION_NAMES = ("y_d (rad)", "ẏ_d (rad/s)", "ÿ_d (rad/s²)", "y_d⁽³⁾ / 10 rad/s³", "y_d⁽⁴⁾ / 100 rad/s⁴",
+                               "previous action")
+OBSERVATIONS = ("full", "reference")
 
 
 class FJMResidualEnv(gym.Env):
@@ -53,7 +81,17 @@ class FJMResidualEnv(gym.Env):
     correction, rad/s; default scale 0.01 rad/s, i.e. up to ≈ 0.01/k1 = 1.4e-3 rad of tracking
     correction); with ``residual="torque"`` it is added to the torque (N·m; default scale 0.1 N·m,
     5 N·m with ``base="none"``) and the base's observer is fed the total torque applied
-    (NOTES.md §16). ``base="none"`` needs ``residual="torque"``.
+    (NOTES.md §16). ``base="none"`` needs ``residual="torque"``. With ``residual="k1-scale"``
+    (learned gain scheduling; RBCFC or AFCFC base) the scaled action is the natural log of a
+    factor on the base's k1: its α1 law becomes ``α1 = −exp(a·residual_scale)·k1·e1 + ẏ_d``,
+    with the measured e1 of every control step (default scale ln 2: k1 between k1/2 and 2·k1).
+    ``k1_scale_limit`` (rad/s, default ∞) clips the change this makes to α1, ``−(m − 1)·k1·e1``,
+    so that the schedule acts only where |e1| is small (not over the start-up transient).
+
+    ``action_filter`` (τ, s; default 0: the action is held over the agent step) passes the scaled
+    action through a first-order lag ``τ ḟ = a − f`` discretised exactly for the held input
+    (``f ← f + (1 − e^{−dt/τ})(a − f)`` at every control step), so a new action enters as a
+    smooth exponential instead of a step; ``f`` is carried over agent steps and starts at 0.
 
     ## Observation Space
 
@@ -61,6 +99,10 @@ class FJMResidualEnv(gym.Env):
     ``slog(x) = sign(x)·ln(1 + |x|)``. All entries come from the measured state, the reference
     and the base controller's signals; no clock and no disturbance phase is observed, so a
     policy cannot memorise the training disturbance's timing.
+
+    ``observation="reference"`` (default ``"full"``) observes only the reference and the previous
+    action (``Box(-10, 10, (6,), float32)``, :data:`REFERENCE_OBSERVATION_NAMES`): the residual is
+    then a learned feed-forward of the reference, which measurement noise cannot reach.
 
     ## Rewards
 
@@ -70,6 +112,22 @@ class FJMResidualEnv(gym.Env):
     reward stops teaching once |e1| ≈ 1e-5). ``r ∈ [−log10(1 + π/ε) − effort_weight −
     4·chatter_weight, 0]``. The base RBCFC alone earns about −2.1 per step in the paper scenario's
     steady stage (e_rms ≈ 1.3e-4 rad).
+
+    ``torque_weight`` (default 0) adds ``− torque_weight·log10(1 + u_rms/(1 N·m))``, with ``u_rms``
+    the RMS torque applied over the agent step: scale-free like the error term, so neither a
+    10³ N·m start-up nor a 0.2 N·m steady state dominates it (a quadratic torque penalty is
+    dominated by the start-up and drives a learner to a constant action). The lower bound then
+    also subtracts ``torque_weight·log10(1 + u_max/(1 N·m))``.
+
+    ``reward_baseline="base"`` (default ``"none"``) pays the reward *relative to the base alone*:
+    the env also runs a shadow copy of the episode with the base controller only (same plant,
+    reference, disturbance and noise rows, from the episode's start state) and adds the
+    shadow's error and torque terms back, ``r = log10(1 + e_base/ε) − log10(1 + e_rms/ε) −
+    penalties − torque_weight·(log10(1 + u_rms) − log10(1 + u_base))``: 0 for a zero action,
+    positive where the agent beats the base. The part of the reward that only the reference and
+    disturbance decide cancels, which the critic would otherwise have to learn. (If the shadow
+    diverges, its terms are dropped from then on.) Bounds: ``[lower bound, log10(1 + π/ε) +
+    torque_weight·log10(1 + u_max)]``.
 
     ## Starting State
 
@@ -81,14 +139,23 @@ class FJMResidualEnv(gym.Env):
     ## Episode End
 
     Terminated when the plant diverges (``info["diverged"]``; observation finite, reward the lower
-    bound). Truncated by the time limit: 10 000 agent steps (10 s) for ``FJMResidual-v0``.
+    bound, or ``divergence_reward`` when given). Truncated by the time limit: 10 000 agent steps
+    (10 s) for ``FJMResidual-v0``. Every step's reward is negative, so with the default a
+    divergence early in a long episode earns *more* than surviving it; an agent that can cause
+    divergences (a large residual, ``residual="k1-scale"``) should be trained with
+    ``divergence_reward`` ≈ lower bound / (1 − γ), the return of staying at the lower bound.
 
     ## Arguments
 
     ``env`` (an FJM-v0 env to wrap), ``scenario``, ``base``, ``residual``, ``action_every``,
     ``residual_scale``, ``start``, ``start_time_max`` (s), ``error_floor`` (rad),
     ``effort_weight``, ``chatter_weight``, ``base_kwargs`` (gains for the base controller),
-    and any FJM-v0 keyword.
+    ``action_filter`` (s), ``divergence_reward``, ``k1_scale_limit`` (rad/s), ``torque_weight``,
+    ``reward_baseline``, ``observation``, and any FJM-v0 keyword. Bounds:
+    ``action_every`` ≤ 10⁶, ``start_time_max`` in [0, 1000] s, the weights ≥ 0.
+    ``reset(options=...)`` takes FJM-v0's ``x0`` and ``x0_spread`` and ``start_time`` (s, in
+    [0, 1000]; default: by ``start``). Measurement noise is kept in a ring of
+    max(1024, ``action_every``) rows (one without noise): memory does not grow with the episode.
 
     ## Version History
 
@@ -101,12 +168,14 @@ class FJMResidualEnv(gym.Env):
                  residual: str = "alpha1", action_every: int = 10, residual_scale: float | None = None,
                  start: str = "zero", start_time_max: float = 8.0, error_floor: float = 1e-6,
                  effort_weight: float = 0.01, chatter_weight: float = 3.0, base_kwargs: dict | None = None,
+                 action_filter: float = 0.0, divergence_reward: float | None = None, k1_scale_limit: float = math.inf,
+                 torque_weight: float = 0.0, reward_baseline: str = "none", observation: str = "full",
                  render_mode: str | None = None, **env_kwargs: Any) -> None:
         if env is None:
             env = FJMEnv(scenario, render_mode=render_mode, **env_kwargs)
         elif env_kwargs:
             raise ValueError(f"FJM-v0 keywords {sorted(env_kwargs)} cannot be given with env=; configure the env itself")
-        inner = env.unwrapped
+        inner = getattr(env, "unwrapped", env)
         if not isinstance(inner, FJMEnv):
             raise TypeError(f"env must be an FJM-v0 environment (or a wrapper of one), got {type(inner).__name__}")
         self.fjm: FJMEnv = inner
@@ -117,19 +186,47 @@ class FJMResidualEnv(gym.Env):
             raise ValueError(f"residual must be one of {RESIDUAL_MODES}, got {residual!r}")
         if base == "none" and residual != "torque":
             raise ValueError("base='none' has no α1: use residual='torque'")
-        if isinstance(action_every, bool) or not isinstance(action_every, (int, np.integer)) or action_every < 1:
-            raise ValueError(f"action_every must be an integer >= 1, got {action_every!r}")
+        if residual == "k1-scale" and base not in K1_SCALE_BASES:
+            raise ValueError(f"residual='k1-scale' needs a base in {K1_SCALE_BASES} (an α1 = −k1 e1 + ẏ_d law), got {base!r}")
+        for name, v, what in (("action_filter", action_filter, "a finite number >= 0 (s; 0: held action)"),
+                              ("k1_scale_limit", k1_scale_limit, "a number > 0 (rad/s; inf: no limit)")):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(f"{name} must be {what}, got {v!r}")
+        if not math.isfinite(action_filter) or action_filter < 0:
+            raise ValueError(f"action_filter must be a finite number >= 0 (s; 0: held action), got {action_filter!r}")
+        if math.isnan(k1_scale_limit) or k1_scale_limit <= 0:
+            raise ValueError(f"k1_scale_limit must be a number > 0 (rad/s; inf: no limit), got {k1_scale_limit!r}")
+        if k1_scale_limit != math.inf and residual != "k1-scale":
+            raise ValueError("k1_scale_limit applies to residual='k1-scale' only")
+        self.k1_scale_limit = float(k1_scale_limit)
+        if (isinstance(action_every, bool) or not isinstance(action_every, (int, np.integer))
+                or not 1 <= action_every <= MAX_ACTION_EVERY):
+            raise ValueError(f"action_every must be an integer >= 1 and <= {MAX_ACTION_EVERY}, got {action_every!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {observation!r}")
+        self.observation = observation
+        if reward_baseline not in REWARD_BASELINES:
+            raise ValueError(f"reward_baseline must be one of {REWARD_BASELINES}, got {reward_baseline!r}")
+        if reward_baseline == "base" and base == "none":
+            raise ValueError("reward_baseline='base' needs a base controller to compare with")
+        self.reward_baseline = reward_baseline
         if start not in ("zero", "snapshot"):
             raise ValueError(f"start must be 'zero' or 'snapshot', got {start!r}")
         if start == "snapshot" and base == "none":
             raise ValueError("start='snapshot' needs a base controller to run up to the start time; use start='zero'")
         if residual_scale is None:
-            residual_scale = 0.01 if residual == "alpha1" else (5.0 if base == "none" else 0.1)
-        for name, v in (("residual_scale", residual_scale), ("error_floor", error_floor),
-                        ("start_time_max", start_time_max + 1.0), ("effort_weight", effort_weight + 1.0),
-                        ("chatter_weight", chatter_weight + 1.0)):
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be a finite number {'>= 0' if name.endswith('max') or 'weight' in name else '> 0'}, got {v!r}")
+            residual_scale = {"alpha1": 0.01, "k1-scale": math.log(2.0)}.get(residual, 5.0 if base == "none" else 0.1)
+        for name, v, low in (("residual_scale", residual_scale, "> 0"), ("error_floor", error_floor, "> 0"),
+                             ("start_time_max", start_time_max, ">= 0"), ("effort_weight", effort_weight, ">= 0"),
+                             ("chatter_weight", chatter_weight, ">= 0"), ("torque_weight", torque_weight, ">= 0")):
+            what = f"{name} must be a finite number {low}, got {v!r}"
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(what)
+            if not _finite(v) or (v <= 0 if low == "> 0" else v < 0):
+                raise ValueError(what)
+        if start_time_max > MAX_START_TIME:
+            raise ValueError(f"start_time_max must be <= {MAX_START_TIME:g} s (a reset runs the base up to it), "
+                             f"got {start_time_max!r}")
         self.base_name = base
         self.residual = residual
         self.action_every = int(action_every)
@@ -140,6 +237,10 @@ class FJMResidualEnv(gym.Env):
         self.effort_weight = float(effort_weight)
         self.chatter_weight = float(chatter_weight)
         self.dt = inner.dt * self.action_every  # agent period (s)
+        self.action_filter = float(action_filter)
+        self._channel = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]
+        self._filt_coef = -math.expm1(-inner.dt / self.action_filter) if self.action_filter > 0 else 1.0
+        self._filt = np.zeros(1)
 
         from agents import make_policy
         from agents.controller_kernels import KIND_IDS
@@ -153,41 +254,95 @@ class FJMResidualEnv(gym.Env):
             self.base_policy = None
             self._c = np.zeros(1)
         else:
+            if base_kwargs is not None and not isinstance(base_kwargs, Mapping):
+                raise TypeError(f"base_kwargs must be a dict of the {base} controller's keywords or None, got {base_kwargs!r}")
             self.base_policy = make_policy(base, inner, **(base_kwargs or {}))
             self._c = self.base_policy.constants
+        self._k1 = float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.observation_space = spaces.Box(-10.0, 10.0, shape=(len(OBSERVATION_NAMES),), dtype=np.float32)
-        self.reward_range = (-math.log10(1 + math.pi / self.error_floor) - self.effort_weight - 4 * self.chatter_weight, 0.0)
+        n_obs = len(OBSERVATION_NAMES if observation == "full" else REFERENCE_OBSERVATION_NAMES)
+        self.observation_space = spaces.Box(-10.0, 10.0, shape=(n_obs,), dtype=np.float32)
+        self.torque_weight = float(torque_weight)
+        step_floor = (-math.log10(1 + math.pi / self.error_floor) - self.effort_weight - 4 * self.chatter_weight
+                      - self.torque_weight * math.log10(1 + inner.u_max))
+        if divergence_reward is not None and (isinstance(divergence_reward, bool) or not isinstance(
+                divergence_reward, (int, float, np.integer, np.floating))):
+            raise TypeError(f"divergence_reward must be None or a finite number <= the per-step lower bound "
+                            f"{step_floor:.4g}, got {divergence_reward!r}")
+        if divergence_reward is not None and (not math.isfinite(divergence_reward) or divergence_reward > step_floor):
+            raise ValueError(f"divergence_reward must be None or a finite number <= the per-step lower bound "
+                             f"{step_floor:.4g}, got {divergence_reward!r}")
+        self.divergence_reward = step_floor if divergence_reward is None else float(divergence_reward)
+        top = 0.0 if reward_baseline == "none" else (math.log10(1 + math.pi / self.error_floor)
+                                                     + self.torque_weight * math.log10(1 + inner.u_max))
+        self.reward_range = (self.divergence_reward, top)
         self._out = np.zeros(OUT_SIZE)
         self._meas = np.zeros(9)
         self._s = new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
         self._d_prev = np.zeros(2)
+        self._shadow: list[np.ndarray] | None = None  # reward_baseline='base': the base-only run
         self._obs64 = np.zeros(len(OBSERVATION_NAMES))
 
     # -- helpers --------------------------------------------------------------------------------
     def _ensure_noise(self, k_end: int) -> None:
-        """Make the noise table cover control step ``k_end``: the env's own stream continued
-        (:meth:`FJMEnv.draw_noise`), at least doubling the table (amortised O(1) per step)."""
-        have = self._noise.shape[0]
-        self._noise = np.concatenate([self._noise, self.fjm.draw_noise(max(k_end + 1 - have, have))])
+        """Make the noise ring hold the rows of control steps ``k … k_end − 1`` (``k`` the current
+        step): the env's own stream continued (:meth:`FJMEnv.draw_noise`), written over the rows
+        of steps already taken. The kernels read step ``k``'s row at ``k % len(ring)``, so the
+        table's size is fixed (one row when noise is off) however long the episode runs."""
+        ring = self._noise
+        size = ring.shape[0]
+        if not self._noisy or k_end <= self._noise_end:
+            return
+        if k_end - self._k > size:
+            raise RuntimeError(f"internal: {k_end - self._k} noise rows needed, the ring holds {size}")
+        rows = self.fjm.draw_noise(k_end - self._noise_end)
+        idx = np.arange(self._noise_end, k_end) % size
+        ring[idx] = rows
+        self._noise_end = k_end
 
-    def _run(self, n: int, alpha1_res: float, torque_res: float, prev_action: float):
-        """Advance ``n`` control steps and refresh the observation buffer (one compiled call)."""
-        if self._noise.shape[0] <= self._k + n:
-            self._ensure_noise(self._k + n)
+    def _new_noise_ring(self) -> None:
+        """The noise ring of a new episode: rows of steps 0 … size − 1 (the reset observation's row 0 first)."""
+        self._noisy = bool(np.any(self._noise_std > 0))
+        size = max(NOISE_BLOCK, self.action_every) if self._noisy else 1
+        self._noise = np.zeros((size, 4))
+        self._noise_end = 0
+        self._ensure_noise(size)
+
+    def _run(self, n: int, target: float = 0.0, prev_action: float = 0.0, base_only: bool = False):
+        """Advance ``n`` control steps with the agent's residual ``target`` held (through the action
+        filter and the channel of :func:`fjm_gym.residual_kernel.residual_inputs`), and refresh the
+        observation buffer, in one compiled call. ``base_only``: no residual at all (the run up to
+        a snapshot start), leaving the action filter's state alone."""
+        self._ensure_noise(self._k + n)
+        if base_only:
+            channel, filt, coef = CHANNEL_ALPHA1, np.zeros(1), 1.0
+        else:
+            channel, filt, coef = self._channel, self._filt, self._filt_coef
         result = residual_agent_step(self._kind, self._s, self._c, self._u_max, self._x, self._k, *self._plant,
-                                     self._noise, self._noise_std, n, alpha1_res, torque_res, self._out, self._meas,
-                                     self._d_prev, prev_action, self._obs64)
+                                     self._noise, self._noise_std, n, channel, target, filt, coef, self._k1,
+                                     self.k1_scale_limit, self._out, self._meas, self._d_prev, prev_action,
+                                     self.residual_scale, self._obs64)
         self._k += result[0]
         return result
 
     # -- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
+        if options is not None and not isinstance(options, Mapping):
+            raise TypeError(f"options must be a dict (keys {list(RESET_OPTIONS)}) or None, got {options!r}")
         options = dict(options or {})
+        unknown = set(options) - set(RESET_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: {list(RESET_OPTIONS)}")
         start_time = options.pop("start_time", None)
+        if start_time is not None:
+            what = f"options['start_time'] must be None or a number of seconds in [0, {MAX_START_TIME:g}], got {start_time!r}"
+            if isinstance(start_time, bool) or not isinstance(start_time, (int, float, np.integer, np.floating)):
+                raise TypeError(what)
+            if not _finite(start_time) or not 0 <= start_time <= MAX_START_TIME:
+                raise ValueError(what)
+        super().reset(seed=seed)
         _, info = self.fjm.reset(seed=seed, options=options or None)
         ki = self.fjm.kernel_inputs()
         self._x = ki["x"]
@@ -195,10 +350,11 @@ class FJMResidualEnv(gym.Env):
         self._noise_std = ki["noise_std"]
         self._plant = (ki["p"], ki["w2_in"], ki["dist_terms"], ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"],
                        ki["substeps"])
-        self._noise = self.fjm.draw_noise(NOISE_BLOCK)
+        self._new_noise_ring()
         self._s = self._new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
+        self._filt[0] = 0.0
         observe(0.0, self._x, *self._plant[:5], self._out)
         self._meas[:] = self._out[:9]
         if start_time is None and self.start == "snapshot":
@@ -206,30 +362,67 @@ class FJMResidualEnv(gym.Env):
             start_time = self.np_random.integers(0, n_max + 1) * self.dt
         if start_time:
             n = int(round(float(start_time) / self.fjm.dt))
-            done, diverged, _, _, _ = self._run(n, 0.0, 0.0, 0.0)
-            if diverged:
-                raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
+            chunk = self._noise.shape[0] if self._noisy else n  # the ring covers one chunk at a time
+            while n > 0:
+                done, diverged, _, _, _ = self._run(min(n, chunk), base_only=True)
+                n -= done
+                if diverged:
+                    raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
         from agents.signals import SIG_D1, SIG_D2
 
         self._d_prev[:] = self._s[SIG_D1], self._s[SIG_D2]
+        if self.reward_baseline == "base":  # the shadow base-only run starts from this state
+            self._shadow = [self._s.copy(), self._x.copy(), self._out.copy(), self._meas.copy(), self._d_prev.copy(),
+                            np.zeros_like(self._obs64)]
         residual_observation(self._meas, self._out[4:9], self._s, self._d_prev, 0.0, self._obs64)
         info = {"time": self._k * self.fjm.dt, "params": self.fjm.true_params}
-        return self._obs64.astype(np.float32), info
+        return self._agent_observation(), info
+
+    def _agent_observation(self) -> np.ndarray:
+        """The float32 observation of the ``observation`` option (the full one is computed by the kernel)."""
+        if self.observation == "full":
+            return self._obs64.astype(np.float32)
+        r = self._out[4:9]
+        obs = np.array([r[0], r[1], r[2], r[3] / 10.0, r[4] / 100.0, self._obs64[13]])
+        return np.clip(obs, -10.0, 10.0).astype(np.float32)
+
+    def _run_shadow(self, k0: int, n: int):
+        """Advance the shadow base-only run over the agent step that started at ``k0`` (the same
+        noise rows); ``(Σ e1², Σ u²)`` over its ``n`` control steps, or None once it diverged."""
+        if self._shadow is None:
+            return None
+        s, x, out, meas, d_prev, obs = self._shadow
+        done, diverged, sum_e2, _, sum_u2 = residual_agent_step(
+            self._kind, s, self._c, self._u_max, x, k0, *self._plant, self._noise, self._noise_std, n, CHANNEL_ALPHA1,
+            0.0, np.zeros(1), 1.0, 0.0, math.inf, out, meas, d_prev, 0.0, 1.0, obs)
+        if diverged:
+            self._shadow = None
+            return None
+        return sum_e2 / n, sum_u2 / n
 
     def step(self, action):
         a = action_to_float(action)
         res = a * self.residual_scale
-        alpha1_res, torque_res = (res, 0.0) if self.residual == "alpha1" else (0.0, res)
-        done, diverged, sum_e2, max_e, sum_u2 = self._run(self.action_every, alpha1_res, torque_res, a)
+        k0 = self._k
+        done, diverged, sum_e2, max_e, sum_u2 = self._run(self.action_every, res, a)
         penalty = self.effort_weight * a * a + self.chatter_weight * (a - self._prev_action) ** 2
         if diverged:
-            reward = self.reward_range[0]
+            reward = self.divergence_reward
             e_rms = float("nan")
         else:
             e_rms = math.sqrt(sum_e2 / done)
-            reward = -math.log10(1.0 + e_rms / self.error_floor) - penalty
+            error_term = math.log10(1.0 + e_rms / self.error_floor)
+            torque_term = math.log10(1.0 + math.sqrt(sum_u2 / done)) if self.torque_weight else 0.0
+            shadow = self._run_shadow(k0, done) if self.reward_baseline == "base" else None
+            if shadow is not None:  # differences first, so the base itself earns exactly 0
+                error_term -= math.log10(1.0 + math.sqrt(shadow[0]) / self.error_floor)
+                if self.torque_weight:
+                    torque_term -= math.log10(1.0 + math.sqrt(shadow[1]))
+            reward = -error_term - penalty
+            if self.torque_weight:
+                reward -= self.torque_weight * torque_term
         self._prev_action = a
-        obs = self._obs64.astype(np.float32)
+        obs = self._agent_observation()
         info = {
             "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[OUT_E1]),
             "torque": float(self._s[1]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
@@ -244,3 +437,9 @@ class FJMResidualEnv(gym.Env):
 
     def close(self) -> None:
         self.fjm.close()
+
+    def __copy__(self) -> FJMResidualEnv:
+        """An independent env in the same state (plant, base controller, noise table, inner
+        FJM-v0 env and RNGs), as :func:`copy.deepcopy` makes: a shallow copy would share the
+        arrays the compiled agent step advances."""
+        return copy.deepcopy(self)
