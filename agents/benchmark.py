@@ -4,8 +4,10 @@ Evaluates, on every case of :data:`agents.heldout.HELDOUT_CASES` (10 s from t = 
 deterministic policies, the cases' seeds):
 
 * the classic controllers: the RBCFC with the paper's gains, the RBCFC with every shipped gain
-  preset (:mod:`agents.presets`, made by ``fjm-tune`` on the training distribution), CBC and
-  AFCFC (the paper's gains), through the batch simulator (:func:`agents.batch.run_batch`);
+  preset (:mod:`agents.presets`, made by ``fjm-tune`` on the training distribution), each preset
+  also with the command-filter lag feed-forward (``alpha1_feedforward="filter-delay"``, our
+  extension, :class:`agents.rbcfc.RBCFC`; row "… + feed-forward"), CBC and AFCFC (the paper's
+  gains), through the batch simulator (:func:`agents.batch.run_batch`);
 * every learned controller listed in ``agents/policies/manifest.json`` (residuals on the paper
   gains or on a preset, policies learned from scratch), through FJMResidual-v0 (all episodes of
   one model batched through one ``predict`` per agent step); each episode's residual is then
@@ -28,7 +30,8 @@ Columns (t ≥ 2.4 s means "after the transient", the end of the paper's MSE win
   worst-case ratio infinite).
 
 Learned rows are mean ± std over their training seeds (each seed compared with the best classic
-at or below its own torque). The verdict line says which side wins at equal torque.
+at or below its own torque). The verdict line says which side is better at equal torque, and
+separately whether the bar for learned control (mean ≤ 0.70× with no case above 1.05×) is met.
 """
 
 from __future__ import annotations
@@ -174,10 +177,9 @@ def _replay(env, n_steps: int, targets: np.ndarray):
     from agents.batch import ResidualReplay
 
     per_step = np.repeat(targets, env.action_every)[:n_steps]
-    shaped = env.action_filter > 0 or env.residual == "k1-scale"
-    coef = -math.expm1(-env.fjm.dt / env.action_filter) if env.action_filter > 0 else 1.0
+    coef = -math.expm1(-env.fjm.dt / env.action_filter) if env.action_filter > 0 else None
     k1 = float(env.base_policy.gains["k1"]) if env.residual == "k1-scale" else 0.0
-    return ResidualReplay(env.residual, per_step, coef if shaped else None, k1)
+    return ResidualReplay(env.residual, per_step, coef, k1, env.k1_scale_limit)
 
 
 def evaluate_residual(model, base: str = "rbcfc", residual: str = "alpha1", duration: float = 10.0,
@@ -373,6 +375,9 @@ def equal_torque_ratios(per_case: Mapping[str, list[EpisodeResult]], reference: 
 # -- the command ------------------------------------------------------------------------------
 
 CLASSIC, LEARNED = "classic", "learned"
+#: The bar for learned control to earn its place: mean RMS e1 ratio to the best classic at equal or
+#: lower torque at most this, and no single case above :data:`BAR_WORST_CASE`.
+BAR_MEAN, BAR_WORST_CASE = 0.70, 1.05
 
 
 def _fmt(values: Sequence[float], digits: int = 3) -> str:
@@ -418,6 +423,9 @@ def main(argv: list[str] | None = None) -> int:
     for preset in presets:  # by controller, then torque budget
         name = preset["name"]
         jobs.append((f"{preset['controller'].upper()} {name}", CLASSIC, (preset["controller"], {"preset": name})))
+        if preset["controller"] == "rbcfc":  # the classic lag fix (RBCFC alpha1_feedforward) counts as classic
+            jobs.append((f"RBCFC {name} + feed-forward", CLASSIC,
+                         ("rbcfc", {"preset": name, "alpha1_feedforward": "filter-delay"})))
     jobs += [("CBC (paper gains)", CLASSIC, ("cbc", {})), ("AFCFC (paper gains)", CLASSIC, ("afcfc", {}))]
     jobs += [(label, LEARNED, (model, entry)) for label, model, entry in learned]
     rows: dict[str, list[dict[str, list[EpisodeResult]]]] = {}
@@ -492,7 +500,10 @@ def build_report(rows: Mapping[str, list[Mapping[str, list[EpisodeResult]]]], ki
 
 
 def verdict_line(rows, kinds, summaries, refs, ratios) -> str:
-    """The plain verdict: does any learned controller beat the best classic at equal or lower torque?"""
+    """The plain verdict: which side is better at equal or lower torque, and, separately, whether
+    the best learned controller meets the bar (mean ≤ :data:`BAR_MEAN`× with no case above
+    :data:`BAR_WORST_CASE`×)."""
+    bar = f"The bar for learned control (≤ {BAR_MEAN:.2f}× with no case above {BAR_WORST_CASE:.2f}×)"
     learned = [label for label in rows if kinds[label] == LEARNED]
     if not learned:
         return "Verdict: no learned controller was evaluated (no manifest entries, or --no-learned)."
@@ -504,25 +515,26 @@ def verdict_line(rows, kinds, summaries, refs, ratios) -> str:
         scored.append((float(np.mean(means)), label))
     if not scored:
         return ("Verdict: no learned controller spends as little torque as any classic row, so none can be compared "
-                "at equal torque; the classic side wins by default.")
+                f"at equal torque. {bar} is not met.")
     best_ratio, best = min(scored)
     per_seed = [m for m, _ in ratios[best]]
     worst = max(w for _, w in ratios[best])
     ref = ", ".join(sorted(set(refs[best])))
     torque = np.mean([s["rms_torque"] for s in summaries[best]])
-    # Learned control wins only if every training seed beats its classic reference on the suite mean.
+    # Learned control is better only if every training seed beats its classic reference on the suite mean.
     if max(per_seed) < 1.0:
-        winner = "the learned controller wins"
+        better = "the best learned controller is better than the best classic one (on every seed)"
     elif best_ratio >= 1.0:
-        winner = "the classic controller wins"
+        better = "the best classic controller is better than every learned one"
     else:
-        winner = "neither wins clearly (the best learned controller is better on average but not for every seed)"
+        better = ("neither is clearly better (the best learned controller is better on average but not on "
+                  "every seed)")
+    met = best_ratio <= BAR_MEAN and worst <= BAR_WORST_CASE
     seeds = ", ".join(f"{r:.2f}" for r in per_seed)
-    return (f"Verdict: at equal or lower RMS torque, {winner}. The best learned controller, {best} "
+    return (f"Verdict: at equal or lower RMS torque, {better}. The best learned controller, {best} "
             f"({len(rows[best])} seed(s), {torque:.3g} N·m), has {best_ratio:.2f}× (per seed: {seeds}) the mean RMS "
-            f"e1 of {ref}, the best classic at or below its torque, and up to {worst:.2f}× on a single case; the bar "
-            f"for learned control to earn its place is ≤ 0.70× with no case above 1.05×: "
-            f"{'met' if best_ratio <= 0.7 and worst <= 1.05 else 'not met'}.")
+            f"e1 of {ref}, the best classic at or below its torque, and up to {worst:.2f}× on a single case. "
+            f"{bar} is {'met' if met else 'not met'}.")
 
 
 def _write_csv(rows, path: Path) -> None:

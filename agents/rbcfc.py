@@ -11,6 +11,12 @@ Two model-assisted RESOs (8)–(9) (:mod:`agents.reso`), three second-order comm
 
 with ``e1 = x1 − y_d``, ``e_{i+1} = x_{i+1} − z_i``, ``v_i = e_i − ξ_i``, and the nominal
 parameters of the env.
+
+Our extension (not in the paper), off by default: ``alpha1_feedforward=τ`` adds ``τ·ÿ_d`` to α1,
+``α1 = −k1 e1 + ẏ_d + τ ÿ_d``. The first command filter (4), ``H(s) = ω_n²/(s² + 2ζω_n s + ω_n²)
+≈ 1 − (2ζ/ω_n) s`` at low frequency, delays α1 by its group delay ``2ζ/ω_n``, so without the term
+``z1 ≈ ẏ_d(t − 2ζ/ω_n)`` and the link lags the reference; ``τ = 2ζ/ω_n`` (``"filter-delay"``)
+cancels that lag to first order (the residual lag error is O(τ²) instead of O(τ)).
 """
 
 from __future__ import annotations
@@ -42,9 +48,28 @@ C_SCF = 15  # 6 entries: command filter ZOH matrices
 C_COMP = C_SCF + 6  # 28 entries: compensation ZOH matrices
 # Nominal-model constants the laws use at every step, computed once (the same operations).
 C_MGL, C_K_OVER_I, C_MGL_OVER_I, C_K_OVER_J = range(C_COMP + 28, C_COMP + 32)
-C_SIZE = C_COMP + 32
+C_FF = C_COMP + 32  # τ of the α1 feed-forward τ·ÿ_d (0: the paper's law)
+C_SIZE = C_COMP + 33
 
 SCF_INITS = ("zero", "lemma1")
+#: The named value of ``alpha1_feedforward``: τ = 2ζ/ω_n, the first command filter's group delay.
+FILTER_DELAY = "filter-delay"
+
+
+def alpha1_feedforward_tau(alpha1_feedforward: float | str | None, omega_n: float, zeta: float) -> float:
+    """τ (s) of the α1 feed-forward ``τ·ÿ_d`` for an ``alpha1_feedforward`` argument: 0 for None,
+    ``2ζ/ω_n`` for ``"filter-delay"``, else the number itself (finite, ≥ 0)."""
+    if alpha1_feedforward is None:
+        return 0.0
+    if isinstance(alpha1_feedforward, str):
+        if alpha1_feedforward == FILTER_DELAY:
+            return 2.0 * zeta / omega_n
+    elif isinstance(alpha1_feedforward, (int, float, np.integer, np.floating)) and not isinstance(alpha1_feedforward, bool):
+        tau = float(alpha1_feedforward)
+        if math.isfinite(tau) and tau >= 0.0:
+            return tau
+    raise ValueError(f"alpha1_feedforward must be None, {FILTER_DELAY!r} or a finite number of seconds ≥ 0, "
+                     f"got {alpha1_feedforward!r}")
 
 
 @njit_inline
@@ -92,7 +117,8 @@ def rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max):
 
     e1 = x[0] - r[0]
     v1 = e1 - xi1
-    a1 = -c[C_K1] * e1 + r[1] + alpha1_residual
+    # c[C_FF] = 0 (the paper's law) adds exactly ±0.0: the same α1 bit for bit.
+    a1 = -c[C_K1] * e1 + r[1] + alpha1_residual + c[C_FF] * r[2]
     z1, z1d = scf_output_step(s, fresh, lemma1, 0, a1)
     e2 = x[1] - z1
     v2 = e2 - xi2
@@ -142,6 +168,11 @@ class RBCFC(ReferencePolicy):
         ``"lemma1"`` (``z_i(0) = α_i(0)``, ``z_id(0) = 0``), NOTES.md §7.
     :param xi4_rate: ``"printed"`` (``ξ̇4 = −k4 ξ4`` as in (16), default) or ``"lyapunov"``
         (``−(k4/J) ξ4``, as (35) implies; NOTES.md §5).
+    :param alpha1_feedforward: our extension, not in the paper: ``α1 = −k1 e1 + ẏ_d + τ ÿ_d``,
+        compensating the first command filter's lag (module docstring). None (default) or 0: the
+        paper's law, bit for bit; a number: τ in seconds (finite, ≥ 0); ``"filter-delay"``:
+        ``τ = 2ζ/ω_n`` of this controller's own filter (1.4545e-3 s with the paper's ω_n, ζ).
+        The τ used is the attribute ``alpha1_feedforward_tau``.
     """
 
     kind = "rbcfc"
@@ -149,15 +180,17 @@ class RBCFC(ReferencePolicy):
     @accepts_preset
     def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
                  omega_n: float = 1100.0, zeta: float = 0.8, beta1: float = 50.0, beta2: float = 50.0,
-                 scf_init: str = "zero", xi4_rate: str = "printed", **model) -> None:
+                 scf_init: str = "zero", xi4_rate: str = "printed",
+                 alpha1_feedforward: float | str | None = None, **model) -> None:
         super().__init__(env, **model)
         self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, beta1=beta1, beta2=beta2)
         if scf_init not in SCF_INITS:
             raise ValueError(f"scf_init must be one of {SCF_INITS}, got {scf_init!r}")
         if xi4_rate not in ("printed", "lyapunov"):
             raise ValueError(f"xi4_rate must be 'printed' or 'lyapunov', got {xi4_rate!r}")
+        self.alpha1_feedforward_tau = alpha1_feedforward_tau(alpha1_feedforward, omega_n, zeta)
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, beta1=beta1, beta2=beta2,
-                          scf_init=scf_init, xi4_rate=xi4_rate)
+                          scf_init=scf_init, xi4_rate=xi4_rate, alpha1_feedforward=alpha1_feedforward)
         p = self.nominal
         c = np.zeros(C_SIZE)
         c[C_K1:C_K4 + 1] = k1, k2, k3, k4
@@ -170,5 +203,6 @@ class RBCFC(ReferencePolicy):
         c[C_SCF:C_SCF + 6] = command_filter_matrices(omega_n, zeta, self.dt)
         c4 = k4 / p.J if xi4_rate == "lyapunov" else k4
         c[C_COMP:C_COMP + 28] = compensation_matrices((k1, k2 / p.I, k3, c4), p.K / p.I, self.dt)
+        c[C_FF] = self.alpha1_feedforward_tau
         self.constants = c
         self._check_sampling()
