@@ -268,9 +268,9 @@ class ResidualReplay:
     :param channel: ``"alpha1"``, ``"torque"`` or ``"k1-scale"`` (:data:`RESIDUAL_CHANNELS`).
     :param target: the residual the agent set, per control step (``n_steps`` values: each
         agent step's ``action·residual_scale`` repeated over its control steps).
-    :param filter_coef: None or 1: the target is applied as it is (held); a number in (0, 1): the
-        first-order lag ``f += filter_coef·(target − f)`` from f = 0 (FJMResidual-v0 with
-        ``action_filter`` > 0).
+    :param filter_coef: 1: the target is applied as it is (held); a number in (0, 1): the
+        first-order lag ``f += filter_coef·(target − f)`` from f = 0 (FJMResidual-v0's
+        ``action_filter_coef``).
     :param k1: the base's k1 (``k1-scale`` only).
     :param k1_limit: the clip (rad/s) of the change ``k1-scale`` makes to α1 (FJMResidual-v0's
         ``k1_scale_limit``; ∞: none).
@@ -278,7 +278,7 @@ class ResidualReplay:
 
     channel: str
     target: np.ndarray
-    filter_coef: float | None = None
+    filter_coef: float = 1.0
     k1: float = 0.0
     k1_limit: float = math.inf
 
@@ -289,8 +289,8 @@ class ResidualReplay:
         if target.ndim != 1 or not np.all(np.isfinite(target)):
             raise ValueError("target must be a 1-D array of finite numbers")
         object.__setattr__(self, "target", target)
-        if self.filter_coef is not None and not 0.0 < self.filter_coef <= 1.0:
-            raise ValueError(f"filter_coef must be None or in (0, 1], got {self.filter_coef!r}")
+        if not 0.0 < self.filter_coef <= 1.0:
+            raise ValueError(f"filter_coef must be in (0, 1] (1: held), got {self.filter_coef!r}")
         if not self.k1_limit > 0.0:
             raise ValueError(f"k1_limit must be a number > 0 (rad/s; inf: no limit), got {self.k1_limit!r}")
 
@@ -449,7 +449,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
                 defs.mse_window[1], defs.steady_start,
                 defs.settle_fraction, record_every, rec_x, rec_yd, rec_d, rec_u, metrics,
                 -1 if res is None else RESIDUAL_CHANNELS[res.channel], _NO_RESIDUAL if res is None else res.target,
-                1.0 if res is None or res.filter_coef is None else res.filter_coef, 0.0 if res is None else res.k1,
+                1.0 if res is None else res.filter_coef, 0.0 if res is None else res.k1,
                 math.inf if res is None else res.k1_limit)
     trajectory = None
     if record_every:

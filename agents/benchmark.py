@@ -177,9 +177,8 @@ def _replay(env, n_steps: int, targets: np.ndarray):
     from agents.batch import ResidualReplay
 
     per_step = np.repeat(targets, env.action_every)[:n_steps]
-    coef = -math.expm1(-env.fjm.dt / env.action_filter) if env.action_filter > 0 else None
     k1 = float(env.base_policy.gains["k1"]) if env.residual == "k1-scale" else 0.0
-    return ResidualReplay(env.residual, per_step, coef, k1, env.k1_scale_limit)
+    return ResidualReplay(env.residual, per_step, env.action_filter_coef, k1, env.k1_scale_limit)
 
 
 def evaluate_residual(model, base: str = "rbcfc", residual: str = "alpha1", duration: float = 10.0,

@@ -239,7 +239,8 @@ class FJMResidualEnv(gym.Env):
         self.dt = inner.dt * self.action_every  # agent period (s)
         self.action_filter = float(action_filter)
         self._channel = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]
-        self._filt_coef = -math.expm1(-inner.dt / self.action_filter) if self.action_filter > 0 else 1.0
+        #: The action filter's per-control-step coefficient ``1 − exp(−dt/τ)`` (1: the action is held).
+        self.action_filter_coef = -math.expm1(-inner.dt / self.action_filter) if self.action_filter > 0 else 1.0
         self._filt = np.zeros(1)
 
         from agents import make_policy
@@ -319,7 +320,7 @@ class FJMResidualEnv(gym.Env):
         if base_only:
             channel, filt, coef = CHANNEL_ALPHA1, np.zeros(1), 1.0
         else:
-            channel, filt, coef = self._channel, self._filt, self._filt_coef
+            channel, filt, coef = self._channel, self._filt, self.action_filter_coef
         result = residual_agent_step(self._kind, self._s, self._c, self._u_max, self._x, self._k, *self._plant,
                                      self._noise, self._noise_std, n, channel, target, filt, coef, self._k1,
                                      self.k1_scale_limit, self._out, self._meas, self._d_prev, prev_action,
