@@ -30,7 +30,7 @@ import torch
 import fjm_gym  # noqa: F401  (registers the envs)
 from agents.heldout import TRAIN_ENV, VALIDATION_SEEDS
 from agents.training_run import (
-    CHECKPOINT_DIR, EvaluationHistory, RunCallback, find_checkpoint, list_checkpoints, read_record,
+    CHECKPOINT_DIR, EvaluationHistory, RunCallback, find_checkpoint, read_record,
     remove_stale_temporaries, save_model, stored_transitions, write_json,
 )
 from fjm_gym.residual_env import BASES, OBSERVATIONS, RESIDUAL_MODES, REWARD_BASELINES

@@ -29,7 +29,6 @@ from __future__ import annotations
 import hashlib
 import os
 import stat
-import sys
 import tempfile
 import warnings
 from pathlib import Path
