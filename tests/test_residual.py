@@ -17,6 +17,7 @@ import pytest
 import fjm_gym  # noqa: F401
 from agents import RBCFC
 from agents.closed_loop import simulate
+from agents.training_run import list_checkpoints
 from fjm_gym.residual_env import FJMResidualEnv
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -135,7 +136,7 @@ def test_interrupt_and_resume_continue_from_the_saved_step(tmp_path):
            "--out", str(out), "--checkpoint-every", "100", "--eval-every", "100000", "--episode-seconds", "0.1"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.time() + 120
-    while not train.list_checkpoints(out) and time.time() < deadline and proc.poll() is None:
+    while not list_checkpoints(out) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
