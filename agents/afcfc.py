@@ -33,19 +33,13 @@ from fjm_agents.fuzzy import psi_squared_norm
 from fjm_agents.policy import ReferencePolicy, act_rows
 from fjm_agents.presets import accepts_preset
 from fjm_agents.rbcfc import advance_filters_and_compensation, scf_output_step
-from fjm_agents.signals import (
-    SIG_A1, SIG_A2, SIG_A3, SIG_E1, SIG_E2, SIG_E3, SIG_E4, SIG_THETA, SIG_V1, SIG_V2, SIG_V3,
-    SIG_V4, SIG_XI1, ST_FRESH, ST_THETA, ST_XI, apply_torque,
-)
+from fjm_agents.records import new_constants
+from fjm_agents.signals import apply_torque
 from fjm_gym._jit import njit
 
 __all__ = ["AFCFC", "afcfc_act"]
 
-C_K1, C_K2, C_K3, C_K4, C_K, C_I, C_J, C_B = range(8)
-C_L1, C_R, C_RBAR, C_THETA0, C_NMF, C_SPAN1, C_SIG1, C_SPAN2, C_SIG2, C_DT = range(8, 18)
-C_SCF = 18
-C_COMP = C_SCF + 6
-C_SIZE = C_COMP + 28
+# The AFCFC's constants are the nested record ``c.afcfc`` (fjm_agents.records.AFCFC_FIELDS).
 
 
 #: Upper bound of ``n_mf``: each control step evaluates 2·n_mf Gaussians.
@@ -64,48 +58,53 @@ def _pair(name: str, value: object) -> tuple[float, float]:
 
 @njit
 def afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
-    """One control step of (53); returns the applied torque (N·m)."""
-    if s[ST_FRESH] == 1.0:
-        s[ST_THETA] = c[C_THETA0]
-    fresh = s[ST_FRESH] == 1.0
-    s[ST_FRESH] = 0.0
-    K, I, J = c[C_K], c[C_I], c[C_J]
+    """One control step of (53); returns the applied torque (N·m). ``s`` is the controller's
+    state record, ``c`` its constants record (``c.afcfc``)."""
+    k = c.afcfc
+    if s.fresh == 1:
+        s.theta_hat = k.theta0
+    fresh = s.fresh == 1
+    s.fresh = 0
+    K, I, J = k.K, k.I, k.J
     k_over_i = K / I
-    theta = s[ST_THETA]
-    l1sq2 = 2.0 * c[C_L1] * c[C_L1]
-    psi2 = psi_squared_norm(x[0], x[1], int(c[C_NMF]), c[C_SPAN1], c[C_SIG1], c[C_SPAN2], c[C_SIG2])
-    xi1, xi2, xi3, xi4 = s[ST_XI], s[ST_XI + 1], s[ST_XI + 2], s[ST_XI + 3]
+    theta = s.theta_hat
+    l1sq2 = 2.0 * k.l1 * k.l1
+    psi2 = psi_squared_norm(x[0], x[1], k.n_mf, k.span1, k.sigma1, k.span2, k.sigma2)
+    xi = s.xi
+    xi1, xi2, xi3, xi4 = xi[0], xi[1], xi[2], xi[3]
+    z = s.z
 
     e1 = x[0] - r[0]
     v1 = e1 - xi1
-    a1 = -c[C_K1] * e1 + r[1] + alpha1_residual
-    z1, z1d = scf_output_step(s, fresh, False, 0, a1)
+    a1 = -k.k1 * e1 + r[1] + alpha1_residual
+    z1, z1d = scf_output_step(z, fresh, False, 0, a1)
     e2 = x[1] - z1
     v2 = e2 - xi2
-    a2 = (-c[C_K2] * e2 - 0.5 * v2 - e1 + z1d - v2 * theta * psi2 / l1sq2) / k_over_i
-    z2, z2d = scf_output_step(s, fresh, False, 1, a2)
+    a2 = (-k.k2 * e2 - 0.5 * v2 - e1 + z1d - v2 * theta * psi2 / l1sq2) / k_over_i
+    z2, z2d = scf_output_step(z, fresh, False, 1, a2)
     e3 = x[2] - z2
     v3 = e3 - xi3
-    a3 = -c[C_K3] * e3 - k_over_i * e2 + z2d
-    z3, z3d = scf_output_step(s, fresh, False, 2, a3)
+    a3 = -k.k3 * e3 - k_over_i * e2 + z2d
+    z3, z3d = scf_output_step(z, fresh, False, 2, a3)
     e4 = x[3] - z3
     v4 = e4 - xi4
-    u_cmd = c[C_B] * (e4 + z3) + K * (e3 + z2 - e1 - r[0]) + J * (-c[C_K4] * e4 - e3 + z3d)
+    u_cmd = k.B * (e4 + z3) + K * (e3 + z2 - e1 - r[0]) + J * (-k.k4 * e4 - e3 + z3d)
     u = apply_torque(s, u_cmd, torque_residual, u_max)
 
-    s[SIG_A1], s[SIG_A2], s[SIG_A3] = a1, a2, a3
-    s[SIG_E1], s[SIG_E2], s[SIG_E3], s[SIG_E4] = e1, e2, e3, e4
-    s[SIG_V1], s[SIG_V2], s[SIG_V3], s[SIG_V4] = v1, v2, v3, v4
-    for i in range(4):
-        s[SIG_XI1 + i] = s[ST_XI + i]
-    s[SIG_THETA] = theta
+    sig = s.sig
+    sig.alpha1, sig.alpha2, sig.alpha3 = a1, a2, a3
+    sig.z1, sig.z1d, sig.z2, sig.z2d, sig.z3, sig.z3d = z1, z1d, z2, z2d, z3, z3d
+    sig.e1, sig.e2, sig.e3, sig.e4 = e1, e2, e3, e4
+    sig.v1, sig.v2, sig.v3, sig.v4 = v1, v2, v3, v4
+    sig.xi1, sig.xi2, sig.xi3, sig.xi4 = xi1, xi2, xi3, xi4
+    sig.theta_hat = theta
 
     # θ̂̇ = a − r̄ θ̂ with a held: exact over the period.
-    drive = c[C_R] * v2 * v2 * psi2 / l1sq2
-    rbar = c[C_RBAR]
-    decay = math.exp(-rbar * c[C_DT])
-    s[ST_THETA] = decay * theta + (1.0 - decay) * drive / rbar
-    advance_filters_and_compensation(s, c[C_SCF:C_SCF + 6], c[C_COMP:C_COMP + 28], a1, a2, a3)
+    drive = k.r * v2 * v2 * psi2 / l1sq2
+    rbar = k.r_bar
+    decay = math.exp(-rbar * k.dt)
+    s.theta_hat = decay * theta + (1.0 - decay) * drive / rbar
+    advance_filters_and_compensation(s, k.scf, k.comp, a1, a2, a3)
     return u
 
 
@@ -159,13 +158,14 @@ class AFCFC(ReferencePolicy):
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, l1=l1, r=r, r_bar=r_bar,
                           theta0=theta0, n_mf=n_mf, span=span, sigma=sigma, B=B)
         p = self.nominal
-        c = np.zeros(C_SIZE)
-        c[C_K1:C_K4 + 1] = k1, k2, k3, k4
-        c[C_K], c[C_I], c[C_J], c[C_B] = p.K, p.I, p.J, B
-        c[C_L1], c[C_R], c[C_RBAR], c[C_THETA0] = l1, r, r_bar, theta0
-        c[C_NMF], c[C_SPAN1], c[C_SIG1], c[C_SPAN2], c[C_SIG2] = n_mf, span[0], sigma[0], span[1], sigma[1]
-        c[C_DT] = self.dt
-        c[C_SCF:C_SCF + 6] = command_filter_matrices(omega_n, zeta, self.dt)
-        c[C_COMP:C_COMP + 28] = compensation_matrices((k1, k2, k3, k4), p.K / p.I, self.dt)
-        self.constants = c
+        constants = new_constants()
+        c = constants["afcfc"]
+        c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
+        c["K"], c["I"], c["J"], c["B"] = p.K, p.I, p.J, B
+        c["l1"], c["r"], c["r_bar"], c["theta0"] = l1, r, r_bar, theta0
+        c["n_mf"], c["span1"], c["sigma1"], c["span2"], c["sigma2"] = n_mf, span[0], sigma[0], span[1], sigma[1]
+        c["dt"] = self.dt
+        c["scf"] = command_filter_matrices(omega_n, zeta, self.dt)
+        c["comp"] = compensation_matrices((k1, k2, k3, k4), p.K / p.I, self.dt)
+        self.constants = constants
         self._check_sampling()

@@ -43,8 +43,8 @@ from fjm_agents import POLICIES, make_policy
 from fjm_agents.closed_loop import METRICS, run_closed_loop, work_size
 from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
+from fjm_agents.records import new_constants, new_signals, new_state
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
-from fjm_agents.signals import N_SIGNALS
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
 
@@ -52,7 +52,7 @@ __all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run
            "default_workers"]
 
 _NO_RESIDUAL = np.zeros(1)  # the runner's residual input when there is none
-_NO_SIGNALS = np.zeros((1, 4)), np.zeros((1, N_SIGNALS))  # the runner's measurement/signal recordings: not asked for
+_NO_SIGNALS = np.zeros((1, 4)), new_signals(1)  # the runner's measurement/signal recordings: not asked for
 
 
 # -- the Python side: episodes, set-up, the thread pool ------------------------------------------
@@ -228,12 +228,10 @@ class _NoBase:
 
     u_max: float
     kind: str = "none"
-    constants: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    constants: np.void = field(default_factory=new_constants)
 
     @staticmethod
     def new_state(n: int = 1) -> np.ndarray:
-        from fjm_agents.signals import new_state
-
         return new_state(n)
 
 
@@ -282,7 +280,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     res = ep.residual
     if res is not None and res.target.shape != (n_steps,):
         raise ValueError(f"the residual's target must have n_steps = {n_steps} values, got {res.target.shape[0]}")
-    run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1)[0], c(policy.constants), policy.u_max, ki["act"],
+    run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1)[0], policy.constants, policy.u_max, ki["act"],
                     c(ki["x"]), c(ki["p"]), ki["w2_in"], c(ki["dist_terms"]), ki["dist_scale"], c(ki["ref_terms"]),
                     c(ki["bound"]), ki["dt"], ki["substeps"], c(noise), noisy, c(ki["noise_std"]), c(ki["sensor"]), terms,
                     n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,

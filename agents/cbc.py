@@ -14,31 +14,32 @@ import numpy as np
 from fjm_agents.cbc_laws import cbc_laws
 from fjm_agents.policy import ReferencePolicy, act_rows
 from fjm_agents.presets import accepts_preset
-from fjm_agents.signals import (
-    SIG_A1, SIG_A1D, SIG_A2, SIG_A2D, SIG_A3, SIG_A3D, SIG_E1, SIG_E2, SIG_E3, SIG_E4, apply_torque,
-)
+from fjm_agents.records import new_constants
+from fjm_agents.signals import apply_torque
 from fjm_gym._jit import njit
 
 __all__ = ["CBC", "cbc_act"]
 
-C_M, C_G, C_L, C_K, C_I, C_J, C_K1, C_K2, C_K3, C_K4 = range(10)
-C_SIZE = 10
+# The CBC's constants are the nested record ``c.cbc`` (fjm_agents.records.CBC_FIELDS).
 
 
 @njit
 def cbc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
-    """One control step of (52); ``alpha1_residual`` Δ is added to α1 (held: dΔ/dt = 0)."""
+    """One control step of (52); ``alpha1_residual`` Δ is added to α1 (held: dΔ/dt = 0). ``s`` is
+    the controller's state record, ``c`` its constants record (``c.cbc``)."""
+    k = c.cbc
     a1, a1d, a2, a2d, a3, a3d, u_cmd = cbc_laws(
         x[0], x[1], x[2], x[3], r[0], r[1], r[2], r[3], r[4], alpha1_residual,
-        c[C_M], c[C_G], c[C_L], c[C_K], c[C_I], c[C_J], c[C_K1], c[C_K2], c[C_K3], c[C_K4],
+        k.M, k.g, k.L, k.K, k.I, k.J, k.k1, k.k2, k.k3, k.k4,
     )
     u = apply_torque(s, u_cmd, torque_residual, u_max)
-    s[SIG_A1], s[SIG_A2], s[SIG_A3] = a1, a2, a3
-    s[SIG_A1D], s[SIG_A2D], s[SIG_A3D] = a1d, a2d, a3d
-    s[SIG_E1] = x[0] - r[0]
-    s[SIG_E2] = x[1] - a1
-    s[SIG_E3] = x[2] - a2
-    s[SIG_E4] = x[3] - a3
+    sig = s.sig
+    sig.alpha1, sig.alpha2, sig.alpha3 = a1, a2, a3
+    sig.alpha1_dot, sig.alpha2_dot, sig.alpha3_dot = a1d, a2d, a3d
+    sig.e1 = x[0] - r[0]
+    sig.e2 = x[1] - a1
+    sig.e3 = x[2] - a2
+    sig.e4 = x[3] - a3
     return u
 
 
@@ -71,8 +72,9 @@ class CBC(ReferencePolicy):
         super().__init__(env, **model)
         self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4)
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4)
-        c = np.zeros(C_SIZE)
-        c[C_M:C_J + 1] = self.nominal.as_array()
-        c[C_K1:C_K4 + 1] = k1, k2, k3, k4
-        self.constants = c
+        constants = new_constants()
+        c = constants["cbc"]
+        c["M"], c["g"], c["L"], c["K"], c["I"], c["J"] = self.nominal.as_array()
+        c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
+        self.constants = constants
         self._check_sampling()

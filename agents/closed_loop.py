@@ -22,7 +22,7 @@ from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.metrics import PAPER_DEFINITIONS
 from fjm_agents.policy import ReferencePolicy
 from fjm_agents.residual_channels import CHANNEL_NONE
-from fjm_agents.signals import N_SIGNALS, SIGNALS
+from fjm_agents.records import SIGNALS, new_signals
 from fjm_gym._jit import njit
 from fjm_gym._views import borrow, borrow_matrix, borrow_row, borrow_span
 from fjm_gym.disturbances import disturbance_state_part
@@ -59,8 +59,8 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
                     res_channel, res_target, res_filt_coef, res_k1, res_k1_limit):
     """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
 
-    :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``s`` its state,
-        ``c`` its constants, ``u_max`` the env's torque of action 1, ``act`` its actuator vector
+    :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``s`` its state
+        record, ``c`` its constants record (:mod:`fjm_agents.records`; ``s`` is advanced), ``u_max`` the env's torque of action 1, ``act`` its actuator vector
         (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`, :func:`fjm_gym.actuator.new_actuator`; advanced).
     :param x, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub: the env's
         (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``x`` is advanced.
@@ -77,8 +77,8 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
         ``j·rec_every·dt``: into ``rec_x`` the true state, ``rec_ref`` the reference, ``rec_d``
         the true ``(d1, d2)``, ``rec_u`` the torque the plant received from then (the period's
         mean; NaN at a step that diverged), and with ``rec_signals`` also ``rec_meas`` the
-        measurement and ``rec_sig`` the controller's
-        signals of that step.
+        measurement and ``rec_sig`` (records of :data:`fjm_agents.records.SIGNALS_DTYPE`) the
+        controller's signals of that step.
     :param res_channel: a learned residual replayed into the controller exactly as FJMResidual-v0
         applies it (:func:`fjm_agents.residual_channels.residual_inputs`, with ``res_filt_coef``,
         ``res_k1``, ``res_k1_limit``): ``CHANNEL_NONE`` (-1) none, else the channel;
@@ -96,7 +96,8 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
     # same numbers, without counting references in the loop. Needed: a 10 s RBCFC episode takes
     # 197 ns per step with them, 477 ns with plain arrays and slices (CPU time, medians of 5 on two
     # loaded cores; `python benchmarks/bench_core.py`, figure 4).
-    s, c, x, p, bound, noise_std = borrow(s), borrow(c), borrow(x), borrow(p), borrow(bound), borrow(noise_std)
+    # (The state and constants are records: a record is a pointer, nothing to borrow.)
+    x, p, bound, noise_std = borrow(x), borrow(p), borrow(bound), borrow(noise_std)
     sensor, noise, act = borrow(sensor), borrow_matrix(noise), borrow(act)
     dist_terms, ref_terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms)
     observe(0.0, x, p, w2_in, dist_terms, dist_scale, ref_terms, out)
@@ -161,8 +162,7 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
             if rec_signals:
                 for i in range(4):
                     rec_meas[r, i] = meas[i]
-                for i in range(N_SIGNALS):
-                    rec_sig[r, i] = s[i]
+                rec_sig[r] = s.sig
         if diverged:  # the last finite state stays (as env.step)
             done = k
             break
@@ -245,10 +245,10 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     s = policy.new_state(1)[0]
     m = n_steps + 1
     rec_x, rec_ref, rec_d = np.zeros((m, 4)), np.zeros((m, 5)), np.zeros((m, 2))
-    rec_meas, rec_u, rec_sig = np.zeros((m, 4)), np.zeros(m), np.zeros((m, N_SIGNALS))
+    rec_meas, rec_u, rec_sig = np.zeros((m, 4)), np.zeros(m), new_signals(m)
     c = np.ascontiguousarray
     defs = PAPER_DEFINITIONS
-    done = run_closed_loop(KIND_IDS[policy.kind], s, c(policy.constants), policy.u_max, k["act"], k["x"], c(k["p"]),
+    done = run_closed_loop(KIND_IDS[policy.kind], s, policy.constants, policy.u_max, k["act"], k["x"], c(k["p"]),
                            k["w2_in"], c(k["dist_terms"]), k["dist_scale"], c(k["ref_terms"]), c(k["bound"]), k["dt"],
                            k["substeps"], noise, bool(np.any(k["noise_std"] > 0)), c(k["noise_std"]), c(k["sensor"]),
                            _NO_TERMS, n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start,
@@ -256,11 +256,12 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
                            rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig, CHANNEL_NONE, _NO_RESIDUAL, 1.0, 0.0, math.inf)
     # What diverged: the controller (a non-finite torque, which predict() would raise as
     # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.
-    diverged_in = None if done == n_steps else ("controller" if not np.all(np.isfinite(s[:N_SIGNALS])) else "plant")
+    finite = all(math.isfinite(s["sig"][name]) for name in SIGNALS)
+    diverged_in = None if done == n_steps else ("controller" if not finite else "plant")
     m = done + 1
     t = np.arange(m) * k["dt"]
     return Trajectory(
         controller=policy.kind, t=t, x=rec_x[:m], ref=rec_ref[:m], d=rec_d[:m], meas=rec_meas[:done],
-        u=rec_u[:done], signals={name: rec_sig[:done, i] for i, name in enumerate(SIGNALS)},
+        u=rec_u[:done], signals={name: rec_sig[name][:done] for name in SIGNALS},
         diverged=done < n_steps, info={"params": base.true_params, "seed": seed, "diverged_in": diverged_in},
     )

@@ -15,7 +15,6 @@ import math
 
 from fjm_agents.controller_kernels import RBCFC_ID, controller_act_sin
 from fjm_agents.residual_channels import residual_inputs
-from fjm_agents.signals import SIG_ACTION
 from fjm_gym._jit import njit_inline
 from fjm_gym._views import borrow_span
 from fjm_gym.step_kernel import measure, plant_period
@@ -34,8 +33,9 @@ def closed_loop_step(kind, s, c, u_max, act, x, out, meas, noise, i, noisy, nois
        (:func:`fjm_gym.step_kernel.measure`);
     2. residual (``res_channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
        agent's ``res_target`` and the previously applied ``res_applied``);
-    3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; state ``s``,
-       constants ``c``), which returns the float32 action as ``policy.predict`` does;
+    3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; state record ``s``,
+       constants record ``c``, :mod:`fjm_agents.records`), which records the float32 action
+       (``s.sig.action``) as ``policy.predict`` returns it;
     4. actuator, plant over ``dt``, divergence (:func:`fjm_gym.step_kernel.plant_period` with the
        actuator vector ``act``, advanced in place, the step's time-only terms ``row`` and the state
        parts ``b1_0, b2_0`` at ``x``).
@@ -61,6 +61,6 @@ def closed_loop_step(kind, s, c, u_max, act, x, out, meas, noise, i, noisy, nois
                                                      res_k1_limit, meas[0] - meas[4])
     # borrowed views (fjm_gym._views): a slice per step would cost reference counting in the loop
     controller_act_sin(kind, s, c, borrow_span(meas, 0, 4), sin_m, borrow_span(meas, 4, 5), a1_res, u_res, u_max)
-    diverged, _, u, b1, b2 = plant_period(x, s[SIG_ACTION], u_max, act, dt, n_sub, p, w2_in, dist_terms, dist_scale,
+    diverged, _, u, b1, b2 = plant_period(x, s.sig.action, u_max, act, dt, n_sub, p, w2_in, dist_terms, dist_scale,
                                           row, sin_q, b1_0, b2_0, bound, out)
     return diverged, u, res_applied, b1, b2

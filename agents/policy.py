@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 
 from fjm_agents.controller_ids import KIND_IDS
-from fjm_agents.signals import SIG_ACTION, SIGNALS, STATE_SIZE, new_state
+from fjm_agents.records import STATE_DTYPE, new_constants
+from fjm_agents.signals import SIGNALS, new_state
 from fjm_gym._jit import njit_inline
 from fjm_gym.params import PAPER_PARAMS, FJMParams
 from fjm_gym.sensors import check_measure, observation_size
@@ -23,16 +24,18 @@ OBS_SIZE = 9  # FJM-v0 observation: measured [q, q̇, θ, θ̇] then y_d … y_d
 def act_rows(act, states, c, obs, u_max, actions):
     """``predict`` of the controller whose compiled step is ``act`` for ``n`` environments: rows
     of ``obs`` are FJM-v0 observations, 9 entries (full state) or 7 (encoders: ``[q, θ, y_d …]``,
-    given to the controller as ``[q, NaN, θ, NaN]``). Each controller module compiles it with its
-    own ``act`` (inlined: a compiled function passed as an argument would defeat the disk cache)."""
+    given to the controller as ``[q, NaN, θ, NaN]``); ``states`` the controller state records
+    ``(n,)``, ``c`` the constants record. Each controller module compiles it with its own ``act``
+    (inlined: a compiled function passed as an argument would defeat the disk cache)."""
     x = np.empty(4)
     for i in range(obs.shape[0]):
+        s = states[i]
         if obs.shape[1] == 7:
             x[0], x[1], x[2], x[3] = obs[i, 0], np.nan, obs[i, 1], np.nan
-            act(states[i], c, x, obs[i, 2:7], 0.0, 0.0, u_max)
+            act(s, c, x, obs[i, 2:7], 0.0, 0.0, u_max)
         else:
-            act(states[i], c, obs[i, 0:4], obs[i, 4:9], 0.0, 0.0, u_max)
-        actions[i, 0] = np.float32(states[i, SIG_ACTION])
+            act(s, c, obs[i, 0:4], obs[i, 4:9], 0.0, 0.0, u_max)
+        actions[i, 0] = np.float32(s.sig.action)
 
 
 class ControllerDivergedError(RuntimeError):
@@ -83,7 +86,8 @@ class ReferencePolicy:
 
     kind: str = ""
     #: Set by each controller: its compiled step ``act(s, c, x, r, alpha1_residual, torque_residual,
-    #: u_max) -> torque`` and :func:`act_rows` compiled with it, ``act_batch(states, c, obs, u_max, actions)``.
+    #: u_max) -> torque`` (``s`` a state record, ``c`` the constants record, :mod:`fjm_agents.records`)
+    #: and :func:`act_rows` compiled with it, ``act_batch(states, c, obs, u_max, actions)``.
     #: (The policy reaches its kernels through its class, so this module imports no controller.)
     _act: Any = None
     _act_batch: Any = None
@@ -112,7 +116,9 @@ class ReferencePolicy:
         self.u_max = float(u_max)
         self.kind_id = KIND_IDS[self.kind]
         self._check_observer(base, measure, observer)
-        self.constants = np.zeros(0)
+        #: The controller's constants, one record of :data:`fjm_agents.records.CONSTANTS_DTYPE`
+        #: (each controller fills its nested record, e.g. ``constants["rbcfc"]["k1"]``).
+        self.constants: np.void = new_constants()
         self._state: np.ndarray | None = None
 
     def __copy__(self) -> ReferencePolicy:
@@ -162,7 +168,8 @@ class ReferencePolicy:
         self._state = None
 
     def new_state(self, n: int = 1) -> np.ndarray:
-        """Initial controller states for ``n`` environments (for compiled loops)."""
+        """Initial controller states for ``n`` environments (for compiled loops): records of
+        :data:`fjm_agents.records.STATE_DTYPE`, shape ``(n,)``."""
         return new_state(n)
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
@@ -170,9 +177,9 @@ class ReferencePolicy:
         """The action for ``observation`` ((9,) or (n_envs, 9); with encoders 7), stable-baselines3's signature.
 
         :param state: None (use and advance the controller's internal state; returns ``None``
-            as the state, like a non-recurrent SB3 policy) or an array ``(n_envs, STATE_SIZE)``
-            from :meth:`new_state` or a previous call (advanced and returned, like a recurrent
-            SB3 policy's; the internal state is not touched).
+            as the state, like a non-recurrent SB3 policy) or a record array ``(n_envs,)`` of
+            :data:`fjm_agents.records.STATE_DTYPE` from :meth:`new_state` or a previous call
+            (advanced and returned, like a recurrent SB3 policy's; the internal state is not touched).
         :param episode_start: bools, one per environment: restart those rows' controllers.
         :raises ValueError: bad shapes or non-finite observations; without ``state``, a batch
             size other than the one the internal state was started with.
@@ -193,12 +200,12 @@ class ReferencePolicy:
             raise ValueError("observation must be finite")
         n = obs.shape[0]
         if state is not None:
-            states = np.array(state, dtype=np.float64)  # a copy: the caller's array stays as it was
-            if states.ndim == 1:
-                states = states.reshape(1, -1)
-            if states.shape != (n, STATE_SIZE):
-                raise ValueError(f"state must have shape ({n}, {STATE_SIZE}) (from new_state({n}) or a previous "
-                                 f"predict), got {np.shape(state)}")
+            shape = np.shape(state)  # () for one record (n = 1)
+            if getattr(state, "dtype", None) != STATE_DTYPE or not (shape == (n,) or (n == 1 and shape == ())):
+                raise ValueError(f"state must have shape ({n}, ) and dtype fjm_agents.records.STATE_DTYPE (from "
+                                 f"new_state({n}) or a previous predict), got shape {np.shape(state)} and dtype "
+                                 f"{getattr(state, 'dtype', type(state).__name__)}")
+            states = np.array(state).reshape(n)  # a copy: the caller's array stays as it was
         else:
             if self._state is not None and self._state.shape[0] != n:
                 raise ValueError(
@@ -222,7 +229,7 @@ class ReferencePolicy:
 
     def _raise_diverged(self, row: int, states: np.ndarray) -> None:
         """Raise :class:`ControllerDivergedError` for environment ``row``, naming what diverged."""
-        bad = [name for i, name in enumerate(SIGNALS) if not math.isfinite(states[row, i])]
+        bad = [name for name in SIGNALS if not math.isfinite(states[row]["sig"][name])]
         from fjm_agents.sampling import sampled_spectral_radius, sampling_limit
 
         if sampled_spectral_radius(self) >= 1.0:
@@ -241,11 +248,13 @@ class ReferencePolicy:
         """The signals of the last control step (first environment), by name (:data:`SIGNALS`)."""
         if self._state is None:
             raise RuntimeError("no control step yet: call predict() first")
-        return {name: float(self._state[0, i]) for i, name in enumerate(SIGNALS)}
+        sig = self._state[0]["sig"]
+        return {name: float(sig[name]) for name in SIGNALS}
 
     @property
     def state(self) -> np.ndarray | None:
-        """The controller state vectors ``(n_envs, STATE_SIZE)`` (signals first)."""
+        """The controller states, records ``(n_envs,)`` of :data:`fjm_agents.records.STATE_DTYPE`
+        (``state["sig"]`` the signals)."""
         return self._state
 
     def __repr__(self) -> str:
@@ -255,4 +264,4 @@ class ReferencePolicy:
     # torque of the last action, for convenience
     @property
     def last_action(self) -> float:
-        return float(self._state[0, SIG_ACTION]) if self._state is not None else 0.0
+        return float(self._state[0]["sig"]["action"]) if self._state is not None else 0.0

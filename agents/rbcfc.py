@@ -27,42 +27,22 @@ import numpy as np
 
 from fjm_agents.command_filter import command_filter_matrices, command_filter_step
 from fjm_agents.compensation import anti_windup_column, compensation_matrices, compensation_step
-from fjm_agents.limited_command_filter import LCF_SIZE, limited_command_filter_matrices, limited_command_filter_step
+from fjm_agents.limited_command_filter import limited_command_filter_matrices, limited_command_filter_step
 from fjm_agents.policy import ReferencePolicy, act_rows
 from fjm_agents.presets import accepts_preset
 from fjm_agents.observers import (
-    DEFAULT_BANDWIDTH, DEFAULT_INTENSITY, OBS_C_SIZE, OBSERVERS, env_measurement_variance, fjm_observer_correct,
+    DEFAULT_BANDWIDTH, DEFAULT_INTENSITY, OBSERVERS, env_measurement_variance, fjm_observer_correct,
     fjm_observer_predict, observer_constants,
 )
+from fjm_agents.records import new_constants
 from fjm_agents.reso import reso_decay, reso_estimate, reso_step
-from fjm_agents.signals import (
-    SIG_A1, SIG_A2, SIG_A3, SIG_D1, SIG_D2, SIG_E1, SIG_E2, SIG_E3, SIG_E4, SIG_V1, SIG_V2, SIG_V3,
-    SIG_U, SIG_U_CMD, SIG_V4, SIG_X1_HAT, SIG_XI1, SIG_Z1, ST_FRESH, ST_OBS, ST_P1, ST_P2, ST_XI, ST_Z, apply_torque,
-)
+from fjm_agents.signals import apply_torque
 from fjm_gym._jit import njit, njit_inline
 
 __all__ = ["RBCFC", "rbcfc_act", "rbcfc_act_sin", "scf_output_step", "default_limits"]
 
 
-# Layout of the RBCFC constants vector ``c``.
-C_K1, C_K2, C_K3, C_K4, C_B1, C_B2 = range(6)
-C_M, C_G, C_L, C_K, C_I, C_J = range(6, 12)
-C_DECAY1, C_DECAY2, C_SCF_INIT = 12, 13, 14
-C_SCF = 15  # 6 entries: command filter ZOH matrices
-C_COMP = C_SCF + 6  # 28 entries: compensation ZOH matrices
-# Nominal-model constants the laws use at every step, computed once (the same operations).
-C_MGL, C_K_OVER_I, C_MGL_OVER_I, C_K_OVER_J = range(C_COMP + 28, C_COMP + 32)
-C_FF = C_COMP + 32  # τ of the α1 feed-forward τ·ÿ_d (0: the paper's law)
-C_OBSERVER = C_COMP + 33  # 1.0: output feedback through fjm_agents.observers; 0.0: the paper's RESOs
-C_OBS = C_COMP + 34  # OBS_C_SIZE entries: the observers' constants
-C_AWARE = C_OBS + OBS_C_SIZE  # 1.0: saturation-aware (limited filters, anti-windup); 0.0: the paper's
-C_LCF = C_AWARE + 1  # LCF_SIZE entries: the limited command filters' matrices
-#: the limits: link speed (filter 1's magnitude), link acceleration (its rate), link–motor deflection
-#: (filter 2's window around q), motor speed (its rate), motor speed (filter 3's magnitude), motor
-#: acceleration (its rate); inf = none
-C_LIM = C_LCF + LCF_SIZE
-C_AW = C_LIM + 6  # 4 entries: the anti-windup input column of (16), divided by J
-C_SIZE = C_AW + 4
+# The RBCFC's constants are the nested record ``c.rbcfc`` (fjm_agents.records.RBCFC_FIELDS).
 
 SATURATIONS = (None, "aware")
 #: The limits of ``saturation="aware"`` (units and defaults: :func:`default_limits`).
@@ -116,64 +96,72 @@ def alpha1_feedforward_tau(alpha1_feedforward: float | str | None, omega_n: floa
 
 
 @njit_inline
-def scf_output_step(s, fresh, init_lemma1, i, alpha):
-    """Read filter ``i``'s outputs ``(z_i, z_id)`` for the signals; start it at α if Lemma 1."""
-    k = ST_Z + 2 * i
+def scf_output_step(z, fresh, init_lemma1, i, alpha):
+    """Filter ``i``'s outputs ``(z_i, z_id)`` from the filter states ``z`` (6,); start it at α if Lemma 1."""
+    j = 2 * i
     if fresh and init_lemma1:
-        s[k] = alpha
-        s[k + 1] = 0.0
-    s[SIG_Z1 + 2 * i] = s[k]
-    s[SIG_Z1 + 2 * i + 1] = s[k + 1]
-    return s[k], s[k + 1]
+        z[j] = alpha
+        z[j + 1] = 0.0
+    return z[j], z[j + 1]
 
 
 @njit_inline
-def advance_filters_and_compensation(s, c_scf, c_comp, a1, a2, a3):
-    """Advance the three command filters and the compensation system over one period."""
-    z1, z1d = command_filter_step(s[ST_Z], s[ST_Z + 1], a1, c_scf)
-    z2, z2d = command_filter_step(s[ST_Z + 2], s[ST_Z + 3], a2, c_scf)
-    z3, z3d = command_filter_step(s[ST_Z + 4], s[ST_Z + 5], a3, c_scf)
-    compensation_step(s[ST_XI:ST_XI + 4], s[ST_Z] - a1, s[ST_Z + 2] - a2, s[ST_Z + 4] - a3, c_comp)
-    s[ST_Z], s[ST_Z + 1], s[ST_Z + 2], s[ST_Z + 3], s[ST_Z + 4], s[ST_Z + 5] = z1, z1d, z2, z2d, z3, z3d
+def advance_filters_and_compensation(s, scf, comp, a1, a2, a3):
+    """Advance the three command filters and the compensation system of state ``s`` over one
+    period (``scf``, ``comp``: their ZOH matrices)."""
+    z = s.z
+    z1, z1d = command_filter_step(z[0], z[1], a1, scf)
+    z2, z2d = command_filter_step(z[2], z[3], a2, scf)
+    z3, z3d = command_filter_step(z[4], z[5], a3, scf)
+    compensation_step(s.xi, z[0] - a1, z[2] - a2, z[4] - a3, comp)
+    z[0], z[1], z[2], z[3], z[4], z[5] = z1, z1d, z2, z2d, z3, z3d
 
 
 @njit_inline
-def advance_limited_filters_and_compensation(s, c, q, torque_residual):
-    """The saturation-aware counterpart of :func:`advance_filters_and_compensation`: the command
-    filters with magnitude and rate limits (:mod:`fjm_agents.limited_command_filter`; filter 2's
-    window is ``q ± deflection_limit``), the compensation system (16) driven by the filtered minus
-    unfiltered virtual controls ``z_i − α_i`` and, on ``ξ̇4``, the anti-windup term
-    ``(u − u_c)/J`` of the applied minus the commanded torque (read from the signals)."""
-    m = c[C_LCF:C_LCF + LCF_SIZE]
-    lim = c[C_LIM:C_LIM + 6]
-    a1, a2, a3 = s[SIG_A1], s[SIG_A2], s[SIG_A3]
-    z1, z1d = limited_command_filter_step(s[ST_Z], s[ST_Z + 1], a1, -lim[0], lim[0], lim[1], m)
-    z2, z2d = limited_command_filter_step(s[ST_Z + 2], s[ST_Z + 3], a2, q - lim[2], q + lim[2], lim[3], m)
-    z3, z3d = limited_command_filter_step(s[ST_Z + 4], s[ST_Z + 5], a3, -lim[4], lim[4], lim[5], m)
-    xi = s[ST_XI:ST_XI + 4]
-    compensation_step(xi, s[ST_Z] - a1, s[ST_Z + 2] - a2, s[ST_Z + 4] - a3, c[C_COMP:C_COMP + 28])
-    w = s[SIG_U] - (s[SIG_U_CMD] + torque_residual)
+def advance_limited_filters_and_compensation(s, k, q, torque_residual):
+    """The saturation-aware counterpart of :func:`advance_filters_and_compensation` (``k`` the
+    RBCFC's constants record): the command filters with magnitude and rate limits
+    (:mod:`fjm_agents.limited_command_filter`; filter 2's window is ``q ± deflection_limit``), the
+    compensation system (16) driven by the filtered minus unfiltered virtual controls ``z_i − α_i``
+    and, on ``ξ̇4``, the anti-windup term ``(u − u_c)/J`` of the applied minus the commanded
+    torque (read from the signals)."""
+    m = k.lcf
+    sig = s.sig
+    z = s.z
+    a1, a2, a3 = sig.alpha1, sig.alpha2, sig.alpha3
+    speed = k.link_speed_limit
+    deflection = k.deflection_limit
+    motor_speed = k.motor_speed_limit
+    z1, z1d = limited_command_filter_step(z[0], z[1], a1, -speed, speed, k.link_accel_limit, m)
+    z2, z2d = limited_command_filter_step(z[2], z[3], a2, q - deflection, q + deflection, motor_speed, m)
+    z3, z3d = limited_command_filter_step(z[4], z[5], a3, -motor_speed, motor_speed, k.motor_accel_limit, m)
+    xi = s.xi
+    compensation_step(xi, z[0] - a1, z[2] - a2, z[4] - a3, k.comp)
+    w = sig.torque - (sig.torque_command + torque_residual)
+    aw = k.anti_windup
     for i in range(4):
-        xi[i] += c[C_AW + i] * w
-    s[ST_Z], s[ST_Z + 1], s[ST_Z + 2], s[ST_Z + 3], s[ST_Z + 4], s[ST_Z + 5] = z1, z1d, z2, z2d, z3, z3d
+        xi[i] += aw[i] * w
+    z[0], z[1], z[2], z[3], z[4], z[5] = z1, z1d, z2, z2d, z3, z3d
 
 
 @njit_inline
-def advance(s, c, q, torque_residual):
+def advance(s, k, q, torque_residual):
     """Advance the filters and the compensation over the period: the paper's or the
-    saturation-aware ones."""
-    if c[C_AWARE] == 1.0:
-        advance_limited_filters_and_compensation(s, c, q, torque_residual)
+    saturation-aware ones (``k`` the RBCFC's constants record)."""
+    if k.aware:
+        advance_limited_filters_and_compensation(s, k, q, torque_residual)
     else:
-        advance_filters_and_compensation(s, c[C_SCF:C_SCF + 6], c[C_COMP:C_COMP + 28], s[SIG_A1], s[SIG_A2],
-                                         s[SIG_A3])
+        sig = s.sig
+        advance_filters_and_compensation(s, k.scf, k.comp, sig.alpha1, sig.alpha2, sig.alpha3)
 
 
 @njit
 def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     """One control step of eq. (38): compute the torque from measurement ``x`` and reference
     ``r = [y_d, ẏ_d, …]``, then advance the observers, filters and compensation over the period
-    with ``x`` and the applied torque held. Returns the applied torque (N·m)."""
+    with ``x`` and the applied torque held. ``s`` is the controller's state record
+    (:data:`fjm_agents.records.STATE_DTYPE`), ``c`` its constants record (``c.rbcfc``). Returns the
+    applied torque (N·m)."""
     return rbcfc_act_sin(s, c, x, math.sin(x[0]), r, alpha1_residual, torque_residual, u_max)
 
 
@@ -181,71 +169,78 @@ def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
 def rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max):
     """:func:`rbcfc_act` with ``sin x[0]`` given: a noise-free closed loop shares it with the
     plant's first RK4 stage, which needs the same value."""
-    fresh = s[ST_FRESH] == 1.0
-    s[ST_FRESH] = 0.0
-    if c[C_OBSERVER] == 1.0:
-        return _rbcfc_output_feedback(s, c, x, fresh, r, alpha1_residual, torque_residual, u_max)
-    d1h = reso_estimate(s[ST_P1], c[C_B1], x[1])
-    d2h = reso_estimate(s[ST_P2], c[C_B2], x[3])
-    u = rbcfc_laws(s, c, x, sin_x1, d1h, d2h, fresh, r, alpha1_residual, torque_residual, u_max)
+    k = c.rbcfc
+    fresh = s.fresh == 1
+    s.fresh = 0
+    if k.observer:
+        return _rbcfc_output_feedback(s, k, x, fresh, r, alpha1_residual, torque_residual, u_max)
+    d1h = reso_estimate(s.p1, k.beta1, x[1])
+    d2h = reso_estimate(s.p2, k.beta2, x[3])
+    u = rbcfc_laws(s, k, x[0], x[1], x[2], x[3], sin_x1, d1h, d2h, fresh, r, alpha1_residual, torque_residual,
+                   u_max)
     # Model-assisted RESOs (8)-(9): known parts x3 + g1(x) and u/J + g2(x), nominal model.
-    g1 = -x[2] - c[C_K_OVER_I] * (x[0] - x[2]) - c[C_MGL_OVER_I] * sin_x1
-    g2 = c[C_K_OVER_J] * (x[0] - x[2])
-    s[ST_P1] = reso_step(s[ST_P1], c[C_B1], c[C_DECAY1], x[1], x[2] + g1)
-    s[ST_P2] = reso_step(s[ST_P2], c[C_B2], c[C_DECAY2], x[3], u / c[C_J] + g2)
-    advance(s, c, x[0], torque_residual)
+    g1 = -x[2] - k.k_over_i * (x[0] - x[2]) - k.mgl_over_i * sin_x1
+    g2 = k.k_over_j * (x[0] - x[2])
+    s.p1 = reso_step(s.p1, k.beta1, k.reso_decay1, x[1], x[2] + g1)
+    s.p2 = reso_step(s.p2, k.beta2, k.reso_decay2, x[3], u / k.J + g2)
+    advance(s, k, x[0], torque_residual)
     return u
 
 
 @njit_inline
-def _rbcfc_output_feedback(s, c, y, fresh, r, alpha1_residual, torque_residual, u_max):
+def _rbcfc_output_feedback(s, k, y, fresh, r, alpha1_residual, torque_residual, u_max):
     """:func:`rbcfc_act_sin` with an observer: correct it with the encoder angles ``y[0]``, ``y[2]``
     (``y[1]``, ``y[3]`` are not read), run the laws (38) on its estimates, then predict it over
     the period with the applied torque (reading note 16)."""
-    z = s[ST_OBS:ST_OBS + 6]
-    oc = c[C_OBS:C_OBS + OBS_C_SIZE]
+    z = s.obs
+    oc = k.obs
     fjm_observer_correct(z, oc, fresh, y[0], y[2])
-    xh = s[SIG_X1_HAT:SIG_X1_HAT + 4]
-    xh[0], xh[1], xh[2], xh[3] = z[0], z[1], z[3], z[4]
-    u = rbcfc_laws(s, c, xh, math.sin(xh[0]), z[2], z[5], fresh, r, alpha1_residual, torque_residual, u_max)
+    sig = s.sig
+    sig.x1_hat, sig.x2_hat, sig.x3_hat, sig.x4_hat = z[0], z[1], z[3], z[4]
+    u = rbcfc_laws(s, k, z[0], z[1], z[3], z[4], math.sin(z[0]), z[2], z[5], fresh, r, alpha1_residual,
+                   torque_residual, u_max)
     fjm_observer_predict(z, oc, u, y[0], y[2])
-    advance(s, c, xh[0], torque_residual)
+    advance(s, k, sig.x1_hat, torque_residual)
     return u
 
 
 @njit_inline
-def rbcfc_laws(s, c, x, sin_x1, d1h, d2h, fresh, r, alpha1_residual, torque_residual, u_max):
-    """The laws (38) from the state ``x`` (measured or estimated) and the disturbance estimates;
-    applies the torque and records the signals. Returns the applied torque (N·m)."""
-    lemma1 = c[C_SCF_INIT] == 1.0
-    K, I, J = c[C_K], c[C_I], c[C_J]
-    mgl = c[C_MGL]
-    xi1, xi2, xi3, xi4 = s[ST_XI], s[ST_XI + 1], s[ST_XI + 2], s[ST_XI + 3]
+def rbcfc_laws(s, k, x1, x2, x3, x4, sin_x1, d1h, d2h, fresh, r, alpha1_residual, torque_residual, u_max):
+    """The laws (38) from the state ``[x1, x2, x3, x4]`` (measured or estimated) and the
+    disturbance estimates (``k`` the RBCFC's constants record); applies the torque and records
+    the signals. Returns the applied torque (N·m)."""
+    lemma1 = k.lemma1 == 1
+    K, I, J = k.K, k.I, k.J
+    mgl = k.mgl
+    xi = s.xi
+    xi1, xi2, xi3, xi4 = xi[0], xi[1], xi[2], xi[3]
+    z = s.z
 
-    e1 = x[0] - r[0]
+    e1 = x1 - r[0]
     v1 = e1 - xi1
-    # c[C_FF] = 0 (the paper's law) adds exactly ±0.0: the same α1 bit for bit.
-    a1 = -c[C_K1] * e1 + r[1] + alpha1_residual + c[C_FF] * r[2]
-    z1, z1d = scf_output_step(s, fresh, lemma1, 0, a1)
-    e2 = x[1] - z1
+    # k.alpha1_ff_tau = 0 (the paper's law) adds exactly ±0.0: the same α1 bit for bit.
+    a1 = -k.k1 * e1 + r[1] + alpha1_residual + k.alpha1_ff_tau * r[2]
+    z1, z1d = scf_output_step(z, fresh, lemma1, 0, a1)
+    e2 = x2 - z1
     v2 = e2 - xi2
-    a2 = (-c[C_K2] * e2 + K * x[0] + mgl * sin_x1 + I * z1d - v1 - I * d1h) / K
-    z2, z2d = scf_output_step(s, fresh, lemma1, 1, a2)
-    e3 = x[2] - z2
+    a2 = (-k.k2 * e2 + K * x1 + mgl * sin_x1 + I * z1d - v1 - I * d1h) / K
+    z2, z2d = scf_output_step(z, fresh, lemma1, 1, a2)
+    e3 = x3 - z2
     v3 = e3 - xi3
-    a3 = -c[C_K3] * e3 + z2d - K * v2
-    z3, z3d = scf_output_step(s, fresh, lemma1, 2, a3)
-    e4 = x[3] - z3
+    a3 = -k.k3 * e3 + z2d - K * v2
+    z3, z3d = scf_output_step(z, fresh, lemma1, 2, a3)
+    e4 = x4 - z3
     v4 = e4 - xi4
-    u_cmd = -c[C_K4] * e4 - K * (x[0] - x[2]) + J * z3d - v3 - J * d2h
+    u_cmd = -k.k4 * e4 - K * (x1 - x3) + J * z3d - v3 - J * d2h
     u = apply_torque(s, u_cmd, torque_residual, u_max)
 
-    s[SIG_D1], s[SIG_D2] = d1h, d2h
-    s[SIG_A1], s[SIG_A2], s[SIG_A3] = a1, a2, a3
-    s[SIG_E1], s[SIG_E2], s[SIG_E3], s[SIG_E4] = e1, e2, e3, e4
-    s[SIG_V1], s[SIG_V2], s[SIG_V3], s[SIG_V4] = v1, v2, v3, v4
-    for i in range(4):
-        s[SIG_XI1 + i] = s[ST_XI + i]
+    sig = s.sig
+    sig.d1_hat, sig.d2_hat = d1h, d2h
+    sig.alpha1, sig.alpha2, sig.alpha3 = a1, a2, a3
+    sig.z1, sig.z1d, sig.z2, sig.z2d, sig.z3, sig.z3d = z1, z1d, z2, z2d, z3, z3d
+    sig.e1, sig.e2, sig.e3, sig.e4 = e1, e2, e3, e4
+    sig.v1, sig.v2, sig.v3, sig.v4 = v1, v2, v3, v4
+    sig.xi1, sig.xi2, sig.xi3, sig.xi4 = xi1, xi2, xi3, xi4
     return u
 
 
@@ -354,23 +349,24 @@ class RBCFC(ReferencePolicy):
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, beta1=beta1, beta2=beta2,
                           scf_init=scf_init, xi4_rate=xi4_rate, alpha1_feedforward=alpha1_feedforward)
         p = self.nominal
-        c = np.zeros(C_SIZE)
-        c[C_K1:C_K4 + 1] = k1, k2, k3, k4
-        c[C_B1], c[C_B2] = beta1, beta2
-        c[C_M:C_J + 1] = p.as_array()
+        constants = new_constants()
+        c = constants["rbcfc"]
+        c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
+        c["beta1"], c["beta2"] = beta1, beta2
+        c["M"], c["g"], c["L"], c["K"], c["I"], c["J"] = p.as_array()
         mgl = p.M * p.g * p.L
-        c[C_MGL], c[C_K_OVER_I], c[C_MGL_OVER_I], c[C_K_OVER_J] = mgl, p.K / p.I, mgl / p.I, p.K / p.J
-        c[C_DECAY1], c[C_DECAY2] = reso_decay(beta1, self.dt), reso_decay(beta2, self.dt)
-        c[C_SCF_INIT] = 1.0 if scf_init == "lemma1" else 0.0
-        c[C_SCF:C_SCF + 6] = command_filter_matrices(omega_n, zeta, self.dt)
+        c["mgl"], c["k_over_i"], c["mgl_over_i"], c["k_over_j"] = mgl, p.K / p.I, mgl / p.I, p.K / p.J
+        c["reso_decay1"], c["reso_decay2"] = reso_decay(beta1, self.dt), reso_decay(beta2, self.dt)
+        c["lemma1"] = 1 if scf_init == "lemma1" else 0
+        c["scf"] = command_filter_matrices(omega_n, zeta, self.dt)
         c4 = k4 / p.J if xi4_rate == "lyapunov" else k4
-        c[C_COMP:C_COMP + 28] = compensation_matrices((k1, k2 / p.I, k3, c4), p.K / p.I, self.dt)
-        c[C_FF] = self.alpha1_feedforward_tau
+        c["comp"] = compensation_matrices((k1, k2 / p.I, k3, c4), p.K / p.I, self.dt)
+        c["alpha1_ff_tau"] = self.alpha1_feedforward_tau
         if observer is not None:
             if measurement_variance is None and observer == "kalman":
                 measurement_variance = env_measurement_variance(env)
-            c[C_OBSERVER] = 1.0
-            c[C_OBS:C_OBS + OBS_C_SIZE] = observer_constants(
+            c["observer"] = 1
+            c["obs"] = observer_constants(
                 observer, p, self.dt, bandwidth=observer_bandwidth, intensity=observer_intensity,
                 measurement_variance=measurement_variance, model_input=observer_input)
             # only the options that matter, so that a copy (sampling.py's _rebuild) is the same controller
@@ -385,12 +381,11 @@ class RBCFC(ReferencePolicy):
         if saturation == "aware":
             derived = default_limits(self.u_max, p, link_accel_limit)
             self.limits = {k: float(v) if v is not None else derived[k] for k, v in given.items()}
-            lim = self.limits
-            c[C_AWARE] = 1.0
-            c[C_LCF:C_LCF + LCF_SIZE] = limited_command_filter_matrices(omega_n, zeta, self.dt)
-            c[C_LIM:C_LIM + 6] = (lim["link_speed_limit"], lim["link_accel_limit"], lim["deflection_limit"],
-                                  lim["motor_speed_limit"], lim["motor_speed_limit"], lim["motor_accel_limit"])
-            c[C_AW:C_AW + 4] = anti_windup_column((k1, k2 / p.I, k3, c4), p.K / p.I, self.dt) / p.J
-            self.gains.update(saturation=saturation, **lim)
-        self.constants = c
+            c["aware"] = 1
+            c["lcf"] = limited_command_filter_matrices(omega_n, zeta, self.dt)
+            for name in LIMIT_NAMES:
+                c[name] = self.limits[name]
+            c["anti_windup"] = anti_windup_column((k1, k2 / p.I, k3, c4), p.K / p.I, self.dt) / p.J
+            self.gains.update(saturation=saturation, **self.limits)
+        self.constants = constants
         self._check_sampling()

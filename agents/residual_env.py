@@ -245,7 +245,7 @@ class FJMResidualEnv(gym.Env):
 
         from fjm_agents import make_policy
         from fjm_agents.controller_kernels import KIND_IDS
-        from fjm_agents.signals import new_state
+        from fjm_agents.records import new_constants, new_state
 
         self._new_state = new_state
         self._kind = KIND_IDS[base]
@@ -253,7 +253,7 @@ class FJMResidualEnv(gym.Env):
             if base_kwargs:
                 raise ValueError("base_kwargs must be empty with base='none'")
             self.base_policy = None
-            self._c = np.zeros(1)
+            self._c = new_constants()
         else:
             if base_kwargs is not None and not isinstance(base_kwargs, Mapping):
                 raise TypeError(f"base_kwargs must be a dict of the {base} controller's keywords or None, got {base_kwargs!r}")
@@ -371,9 +371,7 @@ class FJMResidualEnv(gym.Env):
                 n -= done
                 if diverged:
                     raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
-        from fjm_agents.signals import SIG_D1, SIG_D2
-
-        self._d_prev[:] = self._s[SIG_D1], self._s[SIG_D2]
+        self._d_prev[:] = self._s["sig"]["d1_hat"], self._s["sig"]["d2_hat"]
         if self.reward_baseline == "base":  # the shadow base-only run starts from this state
             self._shadow = [self._s.copy(), self._x.copy(), self._out.copy(), self._meas.copy(), self._d_prev.copy(),
                             np.zeros_like(self._obs64), self._act.copy()]
@@ -431,7 +429,7 @@ class FJMResidualEnv(gym.Env):
         obs = self._agent_observation()
         info = {
             "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[OUT_E1]),
-            "torque": float(self._s[1]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
+            "torque": float(self._s["sig"]["torque"]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
             "diverged": diverged,
         }
         if self.render_mode == "human":

@@ -8,7 +8,6 @@ import numpy as np
 
 from fjm_agents.closed_loop_step import closed_loop_step
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_inputs
-from fjm_agents.signals import SIG_D1, SIG_D2, SIG_U_CMD, SIG_X2_HAT, SIG_X4_HAT
 from fjm_gym._jit import njit
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms, time_terms_width
@@ -64,12 +63,13 @@ def _slog(x):
 def residual_observation(meas, ref, s, d_prev, prev_action, obs):
     """Fill the agent's observation (:data:`fjm_agents.residual_env.OBSERVATION_NAMES`), clipped to ±10,
     and store the current estimates in ``d_prev`` for the next call."""
-    d1 = s[SIG_D1]
-    d2 = s[SIG_D2]
+    sig = s.sig
+    d1 = sig.d1_hat
+    d2 = sig.d2_hat
     # With encoders the speeds are not measured (NaN, fjm_gym.sensors): the base's observer
     # estimates stand in for them (never the true state).
-    qd = meas[1] if not math.isnan(meas[1]) else s[SIG_X2_HAT]
-    thd = meas[3] if not math.isnan(meas[3]) else s[SIG_X4_HAT]
+    qd = meas[1] if not math.isnan(meas[1]) else sig.x2_hat
+    thd = meas[3] if not math.isnan(meas[3]) else sig.x4_hat
     obs[0] = _slog((meas[0] - ref[0]) / 1e-4)
     obs[1] = _slog((qd - ref[1]) / 1e-3)
     obs[2] = _slog((meas[0] - meas[2]) / 1e-2)
@@ -82,7 +82,7 @@ def residual_observation(meas, ref, s, d_prev, prev_action, obs):
     obs[9] = d2 / 100.0
     obs[10] = _slog((d1 - d_prev[0]) / 1e-2)
     obs[11] = _slog((d2 - d_prev[1]) / 1e-1)
-    obs[12] = _slog(s[SIG_U_CMD])
+    obs[12] = _slog(sig.torque_command)
     obs[13] = prev_action
     for i in range(obs.shape[0]):
         if obs[i] > 10.0:

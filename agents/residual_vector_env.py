@@ -99,7 +99,7 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
         info[i, I_E1_RMS] = e_rms
         info[i, I_E1_MAX] = max_e
         info[i, I_E1] = out[i, OUT_E1]
-        info[i, I_TORQUE] = s[i, 1]
+        info[i, I_TORQUE] = s[i].sig.torque
         info[i, I_TORQUE_RMS] = math.sqrt(sum_u2 / max(done, 1))
         info[i, I_RESIDUAL] = res
         elapsed[i] += 1
@@ -217,7 +217,7 @@ class FJMResidualVectorEnv(VectorEnv):
         p, w2_in, dist, scale, ref, bound, dt, n_sub = env._plant
         self._bound, self._noise_std, self._sensor = bound.copy(), env._noise_std.copy(), env._sensor.copy()
         self._arrays = {
-            "s": np.zeros((n, env._s.shape[0])), "act": np.zeros((n, env._act.shape[0])), "x": np.zeros((n, 4)),
+            "s": np.zeros(n, env._s.dtype), "act": np.zeros((n, env._act.shape[0])), "x": np.zeros((n, 4)),
             "k": np.zeros(n, dtype=np.int64),
             "elapsed": np.zeros(n, dtype=np.int64), "par": np.zeros((n, PAR_SIZE)),
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "n_dist": np.zeros(n, dtype=np.int64),

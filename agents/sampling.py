@@ -59,24 +59,24 @@ def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return e[:4, :4], e[:4, 4]
 
 
-def _radius(cls: type, constants: np.ndarray, u_max: float, nominal: Any, dt: float) -> float:
+def _radius(cls: type, constants: np.void, u_max: float, nominal: Any, dt: float) -> float:
     """Spectral radius of one period of the sampled closed loop of controller class ``cls``
     (its compiled step ``cls._act``), linearised at the origin."""
-    from fjm_agents.signals import ST_FRESH, ST_P1, new_state
+    from fjm_agents.records import internal_states, new_state, set_internal_states
 
     ad, bd = _plant_zoh(nominal, dt)
     act = cls._act
-    n_int = ST_FRESH - ST_P1  # the controller's internal states (the signals are outputs only)
+    n_int = internal_states(new_state(1)).shape[1]  # the controller's internal states (the signals are outputs only)
     n = 4 + n_int
     ref = np.zeros(5)
 
     def period(z: np.ndarray) -> np.ndarray:
-        s = new_state(1)[0]
-        s[ST_P1:ST_FRESH] = z[4:]
-        s[ST_FRESH] = 0.0  # a running controller, not its first step
+        s = new_state(1)
+        set_internal_states(s, z[None, 4:])
+        s["fresh"] = 0  # a running controller, not its first step
         x = z[:4].copy()
-        u = act(s, constants, x, ref, 0.0, 0.0, u_max)
-        return np.concatenate([ad @ x + bd * u, s[ST_P1:ST_FRESH]])
+        u = act(s[0], constants, x, ref, 0.0, 0.0, u_max)
+        return np.concatenate([ad @ x + bd * u, internal_states(s)[0]])
 
     # Central differences: the loop is linear near the origin up to float32 action rounding,
     # a relative 6e-8 of each column, far below what decides stability.
@@ -113,7 +113,9 @@ def sampled_spectral_radius(policy: Any, dt: float | None = None) -> float:
 @functools.lru_cache(maxsize=1024)
 def _cached_radius(cls: type, constants: bytes, u_max: float, nominal: Any, dt: float) -> float:
     # Every construction checks its controller: a vector env or a sweep builds the same one often.
-    return _radius(cls, np.frombuffer(constants, dtype=np.float64).copy(), u_max, nominal, dt)
+    from fjm_agents.records import CONSTANTS_DTYPE
+
+    return _radius(cls, np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy()[0], u_max, nominal, dt)
 
 
 @functools.lru_cache(maxsize=256)

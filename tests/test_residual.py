@@ -220,13 +220,11 @@ def test_k1_scale_schedules_k1_within_its_bounds(action, factor):
     # The action (clipped to [-1, 1]) sets k1 to exp(a·ln 2)·k1 ∈ [k1/2, 2·k1] in the α1 law, and
     # nothing else: the same run as a base whose α1-law k1 is replaced by factor·k1 (its
     # compensation system keeps the nominal k1 in both). Different rounding order only.
-    from fjm_agents.rbcfc import C_K1
-
     env = FJMResidualEnv(scenario="paper", residual="k1-scale")
     scheduled = _rollout(env, seed=0, n=300, action=action)
     ref = FJMResidualEnv(scenario="paper")
     ref.reset(seed=0)
-    ref._c[C_K1] = factor * ref.base_policy.gains["k1"]
+    ref._c["rbcfc"]["k1"] = factor * ref.base_policy.gains["k1"]
     expected = _rollout_keep_constants(ref, n=300)
     np.testing.assert_allclose(scheduled, expected, rtol=1e-9, atol=1e-12)
     base = _rollout(FJMResidualEnv(scenario="paper"), seed=0, n=300)

@@ -1,0 +1,211 @@
+"""The controller layer's record dtypes: its signals, its state and its constants, by name.
+
+Each controller keeps, per environment, one record of :data:`STATE_DTYPE`: the *signals* it
+computed at the last control step (``s.sig``, :data:`SIGNALS_DTYPE`: what the paper plots) and
+its *internal states* (observer, filters, compensation, adaptation), which are advanced over the
+control period after the torque is computed. Its constants are one record of
+:data:`CONSTANTS_DTYPE`, with a nested record per controller (``c.rbcfc.k1``, ``c.cbc.k1``,
+``c.afcfc.k1``): a controller fills its own and leaves the others at zero, so every controller's
+compiled step has the same argument types and one compiled loop serves all of them
+(:func:`fjm_agents.controller_kernels.controller_act` dispatches on an id at run time).
+
+In compiled code a kernel takes the record once (``s = states[i]``) and reads and writes its
+fields (``s.sig.e1``, ``s.xi[2]``, ``c.rbcfc.k1``); a record points into its array, so it is
+valid only while the array lives and is never stored. A block that a kernel treats as a vector
+(the filters ``z``, the compensation ``ξ``, the observer's six entries, a matrix block) is a
+float64 sub-array field. Every float field is float64 (the same numbers as before, bit for bit),
+the flags and counts are int64. The dtypes are part of every compiled signature that takes
+them: a changed field recompiles every kernel.
+
+Each field below is listed with its unit; "1" is dimensionless. The state is ``x = [q, q̇, θ, θ̇]``
+(link angle, link speed, motor angle, motor speed; rad, rad/s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fjm_agents.limited_command_filter import LCF_SIZE
+from fjm_agents.observers import OBS_C_SIZE, OBS_STATE_SIZE
+
+__all__ = ["SIGNAL_FIELDS", "SIGNALS", "SIGNALS_DTYPE", "STATE_FIELDS", "STATE_DTYPE", "INTERNAL_STATES",
+           "RBCFC_FIELDS", "RBCFC_CONSTANTS_DTYPE", "CBC_FIELDS", "CBC_CONSTANTS_DTYPE", "AFCFC_FIELDS",
+           "AFCFC_CONSTANTS_DTYPE", "CONSTANTS_DTYPE", "new_signals", "new_state", "new_constants",
+           "internal_states", "set_internal_states"]
+
+#: The signals of a control step, ``(name, unit, meaning)``; the fields of :data:`SIGNALS_DTYPE`.
+SIGNAL_FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("torque_command", "N·m", "the control law's torque (before residual and clipping)"),
+    ("torque", "N·m", "the torque applied (after residual, clipping and float32 action rounding)"),
+    ("action", "1", "the normalised action sent to the env, torque/u_max"),
+    ("d1_hat", "rad/s²", "estimate of the link subsystem's lumped disturbance d1"),
+    ("d2_hat", "rad/s²", "estimate of the motor subsystem's lumped disturbance d2"),
+    ("alpha1", "rad/s", "virtual control of q̇"),
+    ("alpha2", "rad", "virtual control of θ"),
+    ("alpha3", "rad/s", "virtual control of θ̇"),
+    ("alpha1_dot", "rad/s²", "dα1/dt (CBC: analytic; the others: not computed, 0)"),
+    ("alpha2_dot", "rad/s", "dα2/dt (CBC only)"),
+    ("alpha3_dot", "rad/s²", "dα3/dt (CBC only)"),
+    ("z1", "rad/s", "command filter 1's output (follows α1)"),
+    ("z1d", "rad/s²", "its derivative"),
+    ("z2", "rad", "command filter 2's output (follows α2)"),
+    ("z2d", "rad/s", "its derivative"),
+    ("z3", "rad/s", "command filter 3's output (follows α3)"),
+    ("z3d", "rad/s²", "its derivative"),
+    ("xi1", "rad", "compensation state ξ1 of (16)"),
+    ("xi2", "rad/s", "ξ2"),
+    ("xi3", "rad", "ξ3"),
+    ("xi4", "rad/s", "ξ4"),
+    ("e1", "rad", "tracking error q − y_d"),
+    ("e2", "rad/s", "q̇ − z1 (CBC: q̇ − α1)"),
+    ("e3", "rad", "θ − z2 (CBC: θ − α2)"),
+    ("e4", "rad/s", "θ̇ − z3 (CBC: θ̇ − α3)"),
+    ("v1", "rad", "compensated error e1 − ξ1"),
+    ("v2", "rad/s", "e2 − ξ2"),
+    ("v3", "rad", "e3 − ξ3"),
+    ("v4", "rad/s", "e4 − ξ4"),
+    ("theta_hat", "1", "the AFCFC's adaptive parameter θ̂"),
+    ("x1_hat", "rad", "output feedback (fjm_agents.observers): the estimate of q the laws used (0 without an observer)"),
+    ("x2_hat", "rad/s", "the estimate of q̇"),
+    ("x3_hat", "rad", "the estimate of θ"),
+    ("x4_hat", "rad/s", "the estimate of θ̇"),
+)
+#: The signals' names, in the order of the fields.
+SIGNALS: tuple[str, ...] = tuple(name for name, _, _ in SIGNAL_FIELDS)
+#: One control step's signals, one float64 field per name of :data:`SIGNALS`.
+SIGNALS_DTYPE = np.dtype([(name, np.float64) for name in SIGNALS])
+
+#: The controller state, ``(name, dtype, shape, unit, meaning)``; the fields of :data:`STATE_DTYPE`.
+STATE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("sig", SIGNALS_DTYPE, (), "", "the signals of the last control step (SIGNAL_FIELDS)"),
+    ("p1", np.float64, (), "rad/s²", "RESO (8)'s auxiliary state p1 (d̂1 = p1 + β1 q̇)"),
+    ("p2", np.float64, (), "rad/s²", "RESO (9)'s auxiliary state p2 (d̂2 = p2 + β2 θ̇)"),
+    ("z", np.float64, (6,), "rad/s, rad/s², rad, rad/s, rad/s, rad/s²",
+     "the three command filters' states [z1, z1d, z2, z2d, z3, z3d]"),
+    ("xi", np.float64, (4,), "rad, rad/s, rad, rad/s", "the compensation system's [ξ1, ξ2, ξ3, ξ4]"),
+    ("theta_hat", np.float64, (), "1", "the AFCFC's adaptive parameter θ̂"),
+    ("obs", np.float64, (OBS_STATE_SIZE,), "rad, rad/s, rad/s², rad, rad/s, rad/s²",
+     "the output-feedback observer's [q̂, q̂̇, d̂1, θ̂, θ̂̇, d̂2] (fjm_agents.observers)"),
+    ("fresh", np.int64, (), "", "1 until the first control step (for z_i(0) = α_i(0), Lemma 1)"),
+)
+#: One environment's controller state.
+STATE_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in STATE_FIELDS])
+#: The internal states that the control period advances, in this order (:func:`internal_states`).
+INTERNAL_STATES = ("p1", "p2", "z", "xi", "theta_hat", "obs")
+
+#: The RBCFC's constants (:class:`fjm_agents.rbcfc.RBCFC`), ``(name, dtype, shape, unit, meaning)``.
+RBCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("k1", np.float64, (), "1/s", "backstepping gain k1"),
+    ("k2", np.float64, (), "N·m·s/rad", "k2"),
+    ("k3", np.float64, (), "1/s", "k3"),
+    ("k4", np.float64, (), "N·m·s/rad", "k4"),
+    ("beta1", np.float64, (), "1/s", "RESO (8) gain β1"),
+    ("beta2", np.float64, (), "1/s", "RESO (9) gain β2"),
+    ("M", np.float64, (), "kg", "nominal link mass"),
+    ("g", np.float64, (), "m/s²", "gravity"),
+    ("L", np.float64, (), "m", "nominal distance to the link's centre of mass"),
+    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
+    ("I", np.float64, (), "kg·m²", "nominal link inertia"),
+    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
+    ("reso_decay1", np.float64, (), "1", "e^{−β1 dt}, RESO (8)'s decay over a period"),
+    ("reso_decay2", np.float64, (), "1", "e^{−β2 dt}"),
+    ("lemma1", np.int64, (), "", "1: the filters start at z_i(0) = α_i(0) (scf_init='lemma1'); 0: at zero"),
+    ("scf", np.float64, (6,), "", "the command filters' ZOH matrices (fjm_agents.command_filter)"),
+    ("comp", np.float64, (28,), "", "the compensation system's ZOH matrices Φ (4×4), Γ (4×3) (fjm_agents.compensation)"),
+    ("mgl", np.float64, (), "N·m", "MgL of the nominal model"),
+    ("k_over_i", np.float64, (), "1/s²", "K/I"),
+    ("mgl_over_i", np.float64, (), "1/s²", "MgL/I"),
+    ("k_over_j", np.float64, (), "1/s²", "K/J"),
+    ("alpha1_ff_tau", np.float64, (), "s", "τ of the α1 feed-forward τ·ÿ_d (0: the paper's law)"),
+    ("observer", np.int64, (), "", "1: output feedback through fjm_agents.observers; 0: the paper's RESOs"),
+    ("obs", np.float64, (OBS_C_SIZE,), "", "the observers' constants (fjm_agents.observers.fjm_observer_constants)"),
+    ("aware", np.int64, (), "", "1: saturation-aware (limited filters, anti-windup); 0: the paper's filters"),
+    ("lcf", np.float64, (LCF_SIZE,), "",
+     "the limited command filters' matrices (fjm_agents.limited_command_filter)"),
+    ("link_speed_limit", np.float64, (), "rad/s", "filter 1's magnitude limit (inf: none)"),
+    ("link_accel_limit", np.float64, (), "rad/s²", "filter 1's rate limit"),
+    ("deflection_limit", np.float64, (), "rad", "filter 2's window q ± deflection_limit"),
+    ("motor_speed_limit", np.float64, (), "rad/s", "filter 2's rate and filter 3's magnitude limit (inf: none)"),
+    ("motor_accel_limit", np.float64, (), "rad/s²", "filter 3's rate limit"),
+    ("anti_windup", np.float64, (4,), "1/(N·m)·(rad, rad/s, rad, rad/s)",
+     "the anti-windup input column of (16), divided by J (fjm_agents.compensation.anti_windup_column)"),
+)
+#: The CBC's constants (:class:`fjm_agents.cbc.CBC`).
+CBC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("M", np.float64, (), "kg", "nominal link mass"),
+    ("g", np.float64, (), "m/s²", "gravity"),
+    ("L", np.float64, (), "m", "nominal distance to the link's centre of mass"),
+    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
+    ("I", np.float64, (), "kg·m²", "nominal link inertia"),
+    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
+    ("k1", np.float64, (), "1/s", "gain k1 of (52)"),
+    ("k2", np.float64, (), "N·m·s/rad", "k2"),
+    ("k3", np.float64, (), "1/s", "k3"),
+    ("k4", np.float64, (), "N·m·s/rad", "k4"),
+)
+#: The AFCFC's constants (:class:`fjm_agents.afcfc.AFCFC`).
+AFCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("k1", np.float64, (), "1/s", "gain k1 of (53)"),
+    ("k2", np.float64, (), "1/s", "k2"),
+    ("k3", np.float64, (), "1/s", "k3"),
+    ("k4", np.float64, (), "1/s", "k4"),
+    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
+    ("I", np.float64, (), "kg·m²", "nominal link inertia (M of (53))"),
+    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
+    ("B", np.float64, (), "N·m·s/rad", "motor viscous damping of (53)"),
+    ("l1", np.float64, (), "1", "fuzzy design constant l1"),
+    ("r", np.float64, (), "1", "adaptation gain r"),
+    ("r_bar", np.float64, (), "1/s", "σ-modification leakage r̄"),
+    ("theta0", np.float64, (), "1", "θ̂(0)"),
+    ("n_mf", np.int64, (), "", "Gaussian membership functions per input"),
+    ("span1", np.float64, (), "rad", "the sets' centres on q span ±span1"),
+    ("sigma1", np.float64, (), "rad", "the sets' width on q"),
+    ("span2", np.float64, (), "rad/s", "the sets' centres on q̇ span ±span2"),
+    ("sigma2", np.float64, (), "rad/s", "the sets' width on q̇"),
+    ("dt", np.float64, (), "s", "control period"),
+    ("scf", np.float64, (6,), "", "the command filters' ZOH matrices (fjm_agents.command_filter)"),
+    ("comp", np.float64, (28,), "", "the compensation system's ZOH matrices (fjm_agents.compensation)"),
+)
+
+
+def _dtype(fields) -> np.dtype:
+    return np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in fields])
+
+
+RBCFC_CONSTANTS_DTYPE = _dtype(RBCFC_FIELDS)
+CBC_CONSTANTS_DTYPE = _dtype(CBC_FIELDS)
+AFCFC_CONSTANTS_DTYPE = _dtype(AFCFC_FIELDS)
+#: A controller's constants: one nested record per controller; a controller fills only its own.
+CONSTANTS_DTYPE = np.dtype([("rbcfc", RBCFC_CONSTANTS_DTYPE), ("cbc", CBC_CONSTANTS_DTYPE),
+                            ("afcfc", AFCFC_CONSTANTS_DTYPE)])
+
+
+def new_signals(n: int) -> np.ndarray:
+    """``n`` signal records, all zero (a recording, :func:`fjm_agents.closed_loop.run_closed_loop`)."""
+    return np.zeros(n, dtype=SIGNALS_DTYPE)
+
+
+def new_state(n: int) -> np.ndarray:
+    """``n`` controller states at their initial values: all zero, not yet started (``fresh`` 1)."""
+    s = np.zeros(n, dtype=STATE_DTYPE)
+    s["fresh"] = 1
+    return s
+
+
+def new_constants() -> np.void:
+    """One constants record, all zero (a controller fills its nested record)."""
+    return np.zeros(1, dtype=CONSTANTS_DTYPE)[0]
+
+
+def internal_states(states: np.ndarray) -> np.ndarray:
+    """The :data:`INTERNAL_STATES` of ``states`` (n,) as float64 rows (n, 20), in field order."""
+    return np.concatenate([states[name].reshape(states.shape[0], -1) for name in INTERNAL_STATES], axis=1)
+
+
+def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
+    """Write rows ``values`` (n, 20) of :func:`internal_states`'s layout into ``states`` (n,)."""
+    start = 0
+    for name in INTERNAL_STATES:
+        width = int(np.prod(STATE_DTYPE[name].shape, dtype=np.int64))
+        states[name] = values[:, start:start + width].reshape(states[name].shape)
+        start += width
