@@ -63,7 +63,7 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
             a = 1.0
         res = a * scale
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, s[i], c, consts[R_U_MAX], act[i], x[i], k[i], par[i, PAR_P], par[i, PAR_W2_IN], dist[i, :n_dist[i]],
+            kind, s[i], c[0], consts[R_U_MAX], act[i], x[i], k[i], par[i, PAR_P], par[i, PAR_W2_IN], dist[i, :n_dist[i]],
             par[i, PAR_SCALE], ref[i, :n_ref[i]], bound, dt, n_sub, noise[i], noise_std, sensor, n, channel, res,
             filt[i], consts[R_FILT_COEF], consts[R_K1], consts[R_K1_LIMIT], out[i], meas[i], d_prev[i], a, scale,
             obs64[i])
@@ -204,7 +204,9 @@ class FJMResidualVectorEnv(VectorEnv):
         consts[R_MAX_STEPS] = -1.0 if self.max_episode_steps is None else self.max_episode_steps
         consts[R_TWO] = 2.0
         self._consts = consts
-        self._c = first._c  # the base controller's constants: the same nominal model and gains in every copy
+        # the base controller's constants: the same nominal model and gains in every copy; an array of one
+        # record, read as c[0] in the loop (numba's parallel loops take no record argument)
+        self._c = np.array([first._c])
         self._arrays: dict[str, np.ndarray] | None = None  # the copies' episodes, made at the first reset
         self._autoreset = np.zeros(n, dtype=bool)
         self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
