@@ -159,7 +159,7 @@ class AFCFC(ReferencePolicy):
                           theta0=theta0, n_mf=n_mf, span=span, sigma=sigma, B=B)
         p = self.nominal
         constants = new_constants()
-        c = constants["afcfc"]
+        c = constants[0]["afcfc"]  # a view: writes go into the record
         c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
         c["K"], c["I"], c["J"], c["B"] = p.K, p.I, p.J, B
         c["l1"], c["r"], c["r_bar"], c["theta0"] = l1, r, r_bar, theta0

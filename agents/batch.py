@@ -228,7 +228,7 @@ class _NoBase:
 
     u_max: float
     kind: str = "none"
-    constants: np.void = field(default_factory=new_constants)
+    constants: np.ndarray = field(default_factory=new_constants)
 
     @staticmethod
     def new_state(n: int = 1) -> np.ndarray:
@@ -280,7 +280,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     res = ep.residual
     if res is not None and res.target.shape != (n_steps,):
         raise ValueError(f"the residual's target must have n_steps = {n_steps} values, got {res.target.shape[0]}")
-    run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1)[0], policy.constants, policy.u_max, ki["act"],
+    run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1), policy.constants, policy.u_max, ki["act"],
                     c(ki["x"]), c(ki["p"]), ki["w2_in"], c(ki["dist_terms"]), ki["dist_scale"], c(ki["ref_terms"]),
                     c(ki["bound"]), ki["dt"], ki["substeps"], c(noise), noisy, c(ki["noise_std"]), c(ki["sensor"]), terms,
                     n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,

@@ -9,7 +9,6 @@ along the nominal model (:mod:`fjm_agents.codegen.cbc` generates :mod:`fjm_agent
 
 from __future__ import annotations
 
-import numpy as np
 
 from fjm_agents.cbc_laws import cbc_laws
 from fjm_agents.policy import ReferencePolicy, act_rows
@@ -73,7 +72,7 @@ class CBC(ReferencePolicy):
         self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4)
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4)
         constants = new_constants()
-        c = constants["cbc"]
+        c = constants[0]["cbc"]  # a view: writes go into the record
         c["M"], c["g"], c["L"], c["K"], c["I"], c["J"] = self.nominal.as_array()
         c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
         self.constants = constants

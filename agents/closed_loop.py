@@ -53,15 +53,17 @@ def work_size(n_sub: int) -> int:
 
 
 @njit
-def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub,
+def run_closed_loop(kind, states, constants, u_max, act, x, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub,
                     noise, noisy, noise_std, sensor, terms, n_steps, mse_lo, mse_hi, steady_start, settle_fraction, metrics,
                     work, rec_every, rec_signals, rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig,
                     res_channel, res_target, res_filt_coef, res_k1, res_k1_limit):
     """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
 
-    :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``s`` its state
-        record, ``c`` its constants record (:mod:`fjm_agents.records`; ``s`` is advanced), ``u_max`` the env's torque of action 1, ``act`` its actuator vector
-        (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`, :func:`fjm_gym.actuator.new_actuator`; advanced).
+    :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``states`` an
+        array of its one state record (advanced), ``constants`` of its constants record
+        (:mod:`fjm_agents.records`: ``policy.new_state(1)``, ``policy.constants``), ``u_max`` the
+        env's torque of action 1, ``act`` its actuator vector (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`,
+        :func:`fjm_gym.actuator.new_actuator`; advanced).
     :param x, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub: the env's
         (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``x`` is advanced.
     :param noise: standardised noise rows (row ``k`` for the measurement at step ``k``), used
@@ -96,7 +98,8 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
     # same numbers, without counting references in the loop. Needed: a 10 s RBCFC episode takes
     # 197 ns per step with them, 477 ns with plain arrays and slices (CPU time, medians of 5 on two
     # loaded cores; `python benchmarks/bench_core.py`, figure 4).
-    # (The state and constants are records: a record is a pointer, nothing to borrow.)
+    # The state and constants are records: a record is a pointer into its array, nothing to borrow.
+    s, c = states[0], constants[0]
     x, p, bound, noise_std = borrow(x), borrow(p), borrow(bound), borrow(noise_std)
     sensor, noise, act = borrow(sensor), borrow_matrix(noise), borrow(act)
     dist_terms, ref_terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms)
@@ -242,7 +245,7 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     base.reset(seed=seed, options=options)
     k = base.kernel_inputs()
     noise = np.ascontiguousarray(base.draw_noise(n_steps + 1))
-    s = policy.new_state(1)[0]
+    s = policy.new_state(1)
     m = n_steps + 1
     rec_x, rec_ref, rec_d = np.zeros((m, 4)), np.zeros((m, 5)), np.zeros((m, 2))
     rec_meas, rec_u, rec_sig = np.zeros((m, 4)), np.zeros(m), new_signals(m)
@@ -256,7 +259,7 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
                            rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig, CHANNEL_NONE, _NO_RESIDUAL, 1.0, 0.0, math.inf)
     # What diverged: the controller (a non-finite torque, which predict() would raise as
     # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.
-    finite = all(math.isfinite(s["sig"][name]) for name in SIGNALS)
+    finite = all(math.isfinite(s[0]["sig"][name]) for name in SIGNALS)
     diverged_in = None if done == n_steps else ("controller" if not finite else "plant")
     m = done + 1
     t = np.arange(m) * k["dt"]

@@ -36,9 +36,10 @@ times ``K/J = 10⁴``, enters the motor model as a 7.7 rad/s² step) or the raw 
 noise-free linear plant). In the RBCFC's closed loop the two differ by a few per cent.
 
 The compiled kernels (:func:`fjm_observer_correct`, :func:`fjm_observer_predict`) run on a
-float64 state block ``[q̂, q̂̇, d̂1, θ̂, θ̂̇, d̂2]`` and a constants block from
-:func:`fjm_observer_constants`; gains are computed once in Python. On its first step the
-observer starts at the first reading, zero rates and zero disturbances (reading note 8).
+float64 state block ``[q̂, q̂̇, d̂1, θ̂, θ̂̇, d̂2]`` (the RBCFC's state field ``s.obs``) and a constants
+block from :func:`fjm_observer_constants` (its constants field ``c.rbcfc.obs``,
+:mod:`fjm_agents.records`); gains are computed once in Python. On its first step the observer
+starts at the first reading, zero rates and zero disturbances (reading note 8).
 """
 
 from __future__ import annotations

@@ -25,16 +25,17 @@ def act_rows(act, states, c, obs, u_max, actions):
     """``predict`` of the controller whose compiled step is ``act`` for ``n`` environments: rows
     of ``obs`` are FJM-v0 observations, 9 entries (full state) or 7 (encoders: ``[q, θ, y_d …]``,
     given to the controller as ``[q, NaN, θ, NaN]``); ``states`` the controller state records
-    ``(n,)``, ``c`` the constants record. Each controller module compiles it with its own ``act``
+    ``(n,)``, ``c`` the array of one constants record. Each controller module compiles it with its own ``act``
     (inlined: a compiled function passed as an argument would defeat the disk cache)."""
     x = np.empty(4)
+    constants = c[0]
     for i in range(obs.shape[0]):
         s = states[i]
         if obs.shape[1] == 7:
             x[0], x[1], x[2], x[3] = obs[i, 0], np.nan, obs[i, 1], np.nan
-            act(s, c, x, obs[i, 2:7], 0.0, 0.0, u_max)
+            act(s, constants, x, obs[i, 2:7], 0.0, 0.0, u_max)
         else:
-            act(s, c, obs[i, 0:4], obs[i, 4:9], 0.0, 0.0, u_max)
+            act(s, constants, obs[i, 0:4], obs[i, 4:9], 0.0, 0.0, u_max)
         actions[i, 0] = np.float32(s.sig.action)
 
 
@@ -87,7 +88,8 @@ class ReferencePolicy:
     kind: str = ""
     #: Set by each controller: its compiled step ``act(s, c, x, r, alpha1_residual, torque_residual,
     #: u_max) -> torque`` (``s`` a state record, ``c`` the constants record, :mod:`fjm_agents.records`)
-    #: and :func:`act_rows` compiled with it, ``act_batch(states, c, obs, u_max, actions)``.
+    #: and :func:`act_rows` compiled with it, ``act_batch(states, constants, obs, u_max, actions)``
+    #: (record arrays: the states ``(n,)``, :attr:`constants`).
     #: (The policy reaches its kernels through its class, so this module imports no controller.)
     _act: Any = None
     _act_batch: Any = None
@@ -116,9 +118,9 @@ class ReferencePolicy:
         self.u_max = float(u_max)
         self.kind_id = KIND_IDS[self.kind]
         self._check_observer(base, measure, observer)
-        #: The controller's constants, one record of :data:`fjm_agents.records.CONSTANTS_DTYPE`
+        #: The controller's constants, an array of one record of :data:`fjm_agents.records.CONSTANTS_DTYPE`
         #: (each controller fills its nested record, e.g. ``constants["rbcfc"]["k1"]``).
-        self.constants: np.void = new_constants()
+        self.constants: np.ndarray = new_constants()
         self._state: np.ndarray | None = None
 
     def __copy__(self) -> ReferencePolicy:
@@ -181,9 +183,10 @@ class ReferencePolicy:
             :data:`fjm_agents.records.STATE_DTYPE` from :meth:`new_state` or a previous call
             (advanced and returned, like a recurrent SB3 policy's; the internal state is not touched).
         :param episode_start: bools, one per environment: restart those rows' controllers.
-        :raises ValueError: bad shapes or non-finite observations; without ``state``, a batch
-            size other than the one the internal state was started with.
-        :raises TypeError: an observation or state that is not an array of real numbers.
+        :raises ValueError: bad shapes or non-finite observations, a ``state`` that is not such a
+            record array; without ``state``, a batch size other than the one the internal state was
+            started with.
+        :raises TypeError: an observation that is not an array of real numbers.
         :raises ControllerDivergedError: the controller's torque became non-finite.
         """
         raw = observation if isinstance(observation, np.ndarray) else np.asarray(observation)

@@ -350,7 +350,7 @@ class RBCFC(ReferencePolicy):
                           scf_init=scf_init, xi4_rate=xi4_rate, alpha1_feedforward=alpha1_feedforward)
         p = self.nominal
         constants = new_constants()
-        c = constants["rbcfc"]
+        c = constants[0]["rbcfc"]  # a view: writes go into the record
         c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
         c["beta1"], c["beta2"] = beta1, beta2
         c["M"], c["g"], c["L"], c["K"], c["I"], c["J"] = p.as_array()

@@ -9,12 +9,16 @@ control period after the torque is computed. Its constants are one record of
 compiled step has the same argument types and one compiled loop serves all of them
 (:func:`fjm_agents.controller_kernels.controller_act` dispatches on an id at run time).
 
-In compiled code a kernel takes the record once (``s = states[i]``) and reads and writes its
-fields (``s.sig.e1``, ``s.xi[2]``, ``c.rbcfc.k1``); a record points into its array, so it is
-valid only while the array lives and is never stored. A block that a kernel treats as a vector
+In compiled code a kernel takes the record once (``s = states[i]``, ``c = constants[0]``) and
+reads and writes its fields (``s.sig.e1``, ``s.xi[2]``, ``c.rbcfc.k1``); a record points into its
+array, so it is valid only while the array lives and is never stored. Python hands compiled code
+record *arrays* (the states ``(n,)``, the constants as an array of one record), never a single
+record (``np.void``): numba types a record argument from its dtype at every call, ~10 µs, where a
+record array costs 0.1 µs more than a float64 array. A block that a kernel treats as a vector
 (the filters ``z``, the compensation ``ξ``, the observer's six entries, a matrix block) is a
 float64 sub-array field. Every float field is float64 (the same numbers as before, bit for bit),
-the flags and counts are int64. The dtypes are part of every compiled signature that takes
+the flags and counts are int64, so that every field is 8-byte aligned (``align=True``, as
+:mod:`fjm_gym.records`). The dtypes are part of every compiled signature that takes
 them: a changed field recompiles every kernel.
 
 Each field below is listed with its unit; "1" is dimensionless. The state is ``x = [q, q̇, θ, θ̇]``
@@ -29,7 +33,7 @@ from fjm_agents.limited_command_filter import LCF_SIZE
 from fjm_agents.observers import OBS_C_SIZE, OBS_STATE_SIZE
 
 __all__ = ["SIGNAL_FIELDS", "SIGNALS", "SIGNALS_DTYPE", "STATE_FIELDS", "STATE_DTYPE", "INTERNAL_STATES",
-           "RBCFC_FIELDS", "RBCFC_CONSTANTS_DTYPE", "CBC_FIELDS", "CBC_CONSTANTS_DTYPE", "AFCFC_FIELDS",
+           "NOMINAL_FIELDS", "RBCFC_FIELDS", "RBCFC_CONSTANTS_DTYPE", "CBC_FIELDS", "CBC_CONSTANTS_DTYPE", "AFCFC_FIELDS",
            "AFCFC_CONSTANTS_DTYPE", "CONSTANTS_DTYPE", "new_signals", "new_state", "new_constants",
            "internal_states", "set_internal_states"]
 
@@ -73,7 +77,7 @@ SIGNAL_FIELDS: tuple[tuple[str, str, str], ...] = (
 #: The signals' names, in the order of the fields.
 SIGNALS: tuple[str, ...] = tuple(name for name, _, _ in SIGNAL_FIELDS)
 #: One control step's signals, one float64 field per name of :data:`SIGNALS`.
-SIGNALS_DTYPE = np.dtype([(name, np.float64) for name in SIGNALS])
+SIGNALS_DTYPE = np.dtype([(name, np.float64) for name in SIGNALS], align=True)
 
 #: The controller state, ``(name, dtype, shape, unit, meaning)``; the fields of :data:`STATE_DTYPE`.
 STATE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
@@ -89,9 +93,20 @@ STATE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
     ("fresh", np.int64, (), "", "1 until the first control step (for z_i(0) = α_i(0), Lemma 1)"),
 )
 #: One environment's controller state.
-STATE_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in STATE_FIELDS])
+STATE_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in STATE_FIELDS], align=True)
 #: The internal states that the control period advances, in this order (:func:`internal_states`).
 INTERNAL_STATES = ("p1", "p2", "z", "xi", "theta_hat", "obs")
+
+#: The nominal model's parameters (:class:`fjm_gym.params.FJMParams`, in its order), in the RBCFC's
+#: and the CBC's constants.
+NOMINAL_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("M", np.float64, (), "kg", "nominal link mass"),
+    ("g", np.float64, (), "m/s²", "gravity"),
+    ("L", np.float64, (), "m", "nominal distance to the link's centre of mass"),
+    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
+    ("I", np.float64, (), "kg·m²", "nominal link inertia"),
+    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
+)
 
 #: The RBCFC's constants (:class:`fjm_agents.rbcfc.RBCFC`), ``(name, dtype, shape, unit, meaning)``.
 RBCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
@@ -101,12 +116,7 @@ RBCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
     ("k4", np.float64, (), "N·m·s/rad", "k4"),
     ("beta1", np.float64, (), "1/s", "RESO (8) gain β1"),
     ("beta2", np.float64, (), "1/s", "RESO (9) gain β2"),
-    ("M", np.float64, (), "kg", "nominal link mass"),
-    ("g", np.float64, (), "m/s²", "gravity"),
-    ("L", np.float64, (), "m", "nominal distance to the link's centre of mass"),
-    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
-    ("I", np.float64, (), "kg·m²", "nominal link inertia"),
-    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
+    *NOMINAL_FIELDS,
     ("reso_decay1", np.float64, (), "1", "e^{−β1 dt}, RESO (8)'s decay over a period"),
     ("reso_decay2", np.float64, (), "1", "e^{−β2 dt}"),
     ("lemma1", np.int64, (), "", "1: the filters start at z_i(0) = α_i(0) (scf_init='lemma1'); 0: at zero"),
@@ -132,12 +142,7 @@ RBCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
 )
 #: The CBC's constants (:class:`fjm_agents.cbc.CBC`).
 CBC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("M", np.float64, (), "kg", "nominal link mass"),
-    ("g", np.float64, (), "m/s²", "gravity"),
-    ("L", np.float64, (), "m", "nominal distance to the link's centre of mass"),
-    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
-    ("I", np.float64, (), "kg·m²", "nominal link inertia"),
-    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
+    *NOMINAL_FIELDS,
     ("k1", np.float64, (), "1/s", "gain k1 of (52)"),
     ("k2", np.float64, (), "N·m·s/rad", "k2"),
     ("k3", np.float64, (), "1/s", "k3"),
@@ -169,7 +174,7 @@ AFCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
 
 
 def _dtype(fields) -> np.dtype:
-    return np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in fields])
+    return np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in fields], align=True)
 
 
 RBCFC_CONSTANTS_DTYPE = _dtype(RBCFC_FIELDS)
@@ -177,7 +182,7 @@ CBC_CONSTANTS_DTYPE = _dtype(CBC_FIELDS)
 AFCFC_CONSTANTS_DTYPE = _dtype(AFCFC_FIELDS)
 #: A controller's constants: one nested record per controller; a controller fills only its own.
 CONSTANTS_DTYPE = np.dtype([("rbcfc", RBCFC_CONSTANTS_DTYPE), ("cbc", CBC_CONSTANTS_DTYPE),
-                            ("afcfc", AFCFC_CONSTANTS_DTYPE)])
+                            ("afcfc", AFCFC_CONSTANTS_DTYPE)], align=True)
 
 
 def new_signals(n: int) -> np.ndarray:
@@ -192,9 +197,9 @@ def new_state(n: int) -> np.ndarray:
     return s
 
 
-def new_constants() -> np.void:
-    """One constants record, all zero (a controller fills its nested record)."""
-    return np.zeros(1, dtype=CONSTANTS_DTYPE)[0]
+def new_constants() -> np.ndarray:
+    """An array of one constants record, all zero (a controller fills its nested record)."""
+    return np.zeros(1, dtype=CONSTANTS_DTYPE)
 
 
 def internal_states(states: np.ndarray) -> np.ndarray:

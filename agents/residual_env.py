@@ -279,7 +279,7 @@ class FJMResidualEnv(gym.Env):
         self.reward_range = (self.divergence_reward, top)
         self._out = np.zeros(OUT_SIZE)
         self._meas = np.zeros(9)
-        self._s = new_state(1)[0]
+        self._s = new_state(1)
         self._k = 0
         self._prev_action = 0.0
         self._d_prev = np.zeros(2)
@@ -354,7 +354,7 @@ class FJMResidualEnv(gym.Env):
         self._plant = (ki["p"], ki["w2_in"], ki["dist_terms"], ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"],
                        ki["substeps"])
         self._new_noise_ring()
-        self._s = self._new_state(1)[0]
+        self._s = self._new_state(1)
         self._k = 0
         self._prev_action = 0.0
         self._filt[0] = 0.0
@@ -371,7 +371,7 @@ class FJMResidualEnv(gym.Env):
                 n -= done
                 if diverged:
                     raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
-        self._d_prev[:] = self._s["sig"]["d1_hat"], self._s["sig"]["d2_hat"]
+        self._d_prev[:] = self._s[0]["sig"]["d1_hat"], self._s[0]["sig"]["d2_hat"]
         if self.reward_baseline == "base":  # the shadow base-only run starts from this state
             self._shadow = [self._s.copy(), self._x.copy(), self._out.copy(), self._meas.copy(), self._d_prev.copy(),
                             np.zeros_like(self._obs64), self._act.copy()]
@@ -429,7 +429,7 @@ class FJMResidualEnv(gym.Env):
         obs = self._agent_observation()
         info = {
             "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[OUT_E1]),
-            "torque": float(self._s["sig"]["torque"]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
+            "torque": float(self._s[0]["sig"]["torque"]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
             "diverged": diverged,
         }
         if self.render_mode == "human":

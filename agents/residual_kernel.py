@@ -22,6 +22,9 @@ def residual_control_steps(kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, 
                            n_sub, noise, noise_std, sensor, n, channel, target, filt, filt_coef, k1, k1_limit, out, meas):
     """Run ``n`` control steps from step ``k0`` with the agent's residual ``target`` held.
 
+    ``s`` is an array of the base controller's one state record (advanced), ``c`` of its
+    constants record (:mod:`fjm_agents.records`).
+
     ``act`` is the env's actuator vector (:mod:`fjm_gym.actuator`), advanced like the state ``x``.
     ``out`` holds the env's observation buffer at step ``k0`` (true state, reference, ...) and is
     advanced; ``meas`` (9 entries) receives the last observation (measured state, reference). ``noise`` is a ring
@@ -38,11 +41,12 @@ def residual_control_steps(kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, 
     sum_u2 = 0.0
     row = np.empty(time_terms_width(n_sub))
     b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
+    state, constants = s[0], c[0]  # the records in the arrays of one (fjm_agents.records)
     for j in range(n):
         k = k0 + j
         step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
         diverged, u, filt[0], b1, b2 = closed_loop_step(
-            kind, s, c, u_max, act, x, out, meas, noise, k % noise.shape[0], True, noise_std, bound, sensor,
+            kind, state, constants, u_max, act, x, out, meas, noise, k % noise.shape[0], True, noise_std, bound, sensor,
             channel, target, filt[0], filt_coef, k1, k1_limit, dt, n_sub, p, w2_in, dist_terms, dist_scale, row, b1, b2)
         if diverged:
             return j, True, sum_e2, max_e, sum_u2
@@ -63,7 +67,7 @@ def _slog(x):
 def residual_observation(meas, ref, s, d_prev, prev_action, obs):
     """Fill the agent's observation (:data:`fjm_agents.residual_env.OBSERVATION_NAMES`), clipped to ±10,
     and store the current estimates in ``d_prev`` for the next call."""
-    sig = s.sig
+    sig = s[0].sig
     d1 = sig.d1_hat
     d2 = sig.d2_hat
     # With encoders the speeds are not measured (NaN, fjm_gym.sensors): the base's observer

@@ -63,7 +63,7 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
             a = 1.0
         res = a * scale
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, s[i], c[0], consts[R_U_MAX], act[i], x[i], k[i], par[i, PAR_P], par[i, PAR_W2_IN], dist[i, :n_dist[i]],
+            kind, s[i], c, consts[R_U_MAX], act[i], x[i], k[i], par[i, PAR_P], par[i, PAR_W2_IN], dist[i, :n_dist[i]],
             par[i, PAR_SCALE], ref[i, :n_ref[i]], bound, dt, n_sub, noise[i], noise_std, sensor, n, channel, res,
             filt[i], consts[R_FILT_COEF], consts[R_K1], consts[R_K1_LIMIT], out[i], meas[i], d_prev[i], a, scale,
             obs64[i])
@@ -99,7 +99,7 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
         info[i, I_E1_RMS] = e_rms
         info[i, I_E1_MAX] = max_e
         info[i, I_E1] = out[i, OUT_E1]
-        info[i, I_TORQUE] = s[i].sig.torque
+        info[i, I_TORQUE] = s[i, 0].sig.torque
         info[i, I_TORQUE_RMS] = math.sqrt(sum_u2 / max(done, 1))
         info[i, I_RESIDUAL] = res
         elapsed[i] += 1
@@ -204,9 +204,7 @@ class FJMResidualVectorEnv(VectorEnv):
         consts[R_MAX_STEPS] = -1.0 if self.max_episode_steps is None else self.max_episode_steps
         consts[R_TWO] = 2.0
         self._consts = consts
-        # the base controller's constants: the same nominal model and gains in every copy; an array of one
-        # record, read as c[0] in the loop (numba's parallel loops take no record argument)
-        self._c = np.array([first._c])
+        self._c = first._c  # the base controller's constants: the same nominal model and gains in every copy
         self._arrays: dict[str, np.ndarray] | None = None  # the copies' episodes, made at the first reset
         self._autoreset = np.zeros(n, dtype=bool)
         self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
@@ -219,7 +217,7 @@ class FJMResidualVectorEnv(VectorEnv):
         p, w2_in, dist, scale, ref, bound, dt, n_sub = env._plant
         self._bound, self._noise_std, self._sensor = bound.copy(), env._noise_std.copy(), env._sensor.copy()
         self._arrays = {
-            "s": np.zeros(n, env._s.dtype), "act": np.zeros((n, env._act.shape[0])), "x": np.zeros((n, 4)),
+            "s": np.zeros((n, 1), env._s.dtype), "act": np.zeros((n, env._act.shape[0])), "x": np.zeros((n, 4)),
             "k": np.zeros(n, dtype=np.int64),
             "elapsed": np.zeros(n, dtype=np.int64), "par": np.zeros((n, PAR_SIZE)),
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "n_dist": np.zeros(n, dtype=np.int64),

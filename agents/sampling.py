@@ -59,23 +59,26 @@ def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return e[:4, :4], e[:4, 4]
 
 
-def _radius(cls: type, constants: np.void, u_max: float, nominal: Any, dt: float) -> float:
+def _radius(cls: type, constants: np.ndarray, u_max: float, nominal: Any, dt: float) -> float:
     """Spectral radius of one period of the sampled closed loop of controller class ``cls``
-    (its compiled step ``cls._act``), linearised at the origin."""
+    (its compiled step, through ``cls._act_batch``), linearised at the origin."""
     from fjm_agents.records import internal_states, new_state, set_internal_states
 
     ad, bd = _plant_zoh(nominal, dt)
-    act = cls._act
+    act_batch = cls._act_batch
+    obs = np.zeros((1, 9))  # the state, then a zero reference
+    action = np.empty((1, 1), dtype=np.float32)
     n_int = internal_states(new_state(1)).shape[1]  # the controller's internal states (the signals are outputs only)
     n = 4 + n_int
-    ref = np.zeros(5)
 
     def period(z: np.ndarray) -> np.ndarray:
         s = new_state(1)
         set_internal_states(s, z[None, 4:])
         s["fresh"] = 0  # a running controller, not its first step
-        x = z[:4].copy()
-        u = act(s[0], constants, x, ref, 0.0, 0.0, u_max)
+        x = z[:4]
+        obs[0, :4] = x
+        act_batch(s, constants, obs, u_max, action)
+        u = s[0]["sig"]["torque"]  # the torque the step returns
         return np.concatenate([ad @ x + bd * u, internal_states(s)[0]])
 
     # Central differences: the loop is linear near the origin up to float32 action rounding,
@@ -115,7 +118,7 @@ def _cached_radius(cls: type, constants: bytes, u_max: float, nominal: Any, dt: 
     # Every construction checks its controller: a vector env or a sweep builds the same one often.
     from fjm_agents.records import CONSTANTS_DTYPE
 
-    return _radius(cls, np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy()[0], u_max, nominal, dt)
+    return _radius(cls, np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy(), u_max, nominal, dt)
 
 
 @functools.lru_cache(maxsize=256)

@@ -117,7 +117,7 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
     defs = PAPER_DEFINITIONS
 
     def run():
-        kernel(KIND_IDS["rbcfc"], policy.new_state(1)[0], policy.constants, policy.u_max, k["act"].copy(), k["x"].copy(),
+        kernel(KIND_IDS["rbcfc"], policy.new_state(1), policy.constants, policy.u_max, k["act"].copy(), k["x"].copy(),
                         k["p"], k["w2_in"], k["dist_terms"], k["dist_scale"], k["ref_terms"], k["bound"], k["dt"],
                         k["substeps"], none2, False, k["noise_std"], k["sensor"], table, n, defs.mse_window[0],
                         defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
@@ -264,7 +264,7 @@ def bench_views(args: Args) -> None:
 
     source = textwrap.dedent(inspect.getsource(closed_loop.run_closed_loop.py_func)).replace("@njit\n", "")
     plain = "\n".join(line for line in source.splitlines()
-                      if not line.lstrip().startswith(("s, c, x, p, bound", "sensor, noise, act =", "dist_terms, ref_terms =")))
+                      if not line.lstrip().startswith(("x, p, bound", "sensor, noise, act =", "dist_terms, ref_terms =")))
     for borrowed, array in (("borrow_span(work, 0, OUT_SIZE)", "work[0:OUT_SIZE]"),
                             ("borrow_span(work, OUT_SIZE, 9)", "work[OUT_SIZE:OUT_SIZE + 9]"),
                             ("borrow_span(work, OUT_SIZE + 9, time_terms_width(n_sub))", "work[OUT_SIZE + 9:]"),
