@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from fjm_agents.controller_ids import KIND_IDS
-from fjm_agents.records import STATE_DTYPE, new_constants
+from fjm_agents.records import STATE_DTYPE, copy_records, new_constants
 from fjm_agents.signals import SIGNALS, new_state
 from fjm_gym._jit import njit_inline
 from fjm_gym.params import PAPER_PARAMS, FJMParams
@@ -208,7 +208,7 @@ class ReferencePolicy:
                 raise ValueError(f"state must have shape ({n}, ) and dtype fjm_agents.records.STATE_DTYPE (from "
                                  f"new_state({n}) or a previous predict), got shape {np.shape(state)} and dtype "
                                  f"{getattr(state, 'dtype', type(state).__name__)}")
-            states = np.array(state).reshape(n)  # a copy: the caller's array stays as it was
+            states = copy_records(np.asarray(state).reshape(n))  # a copy: the caller's array stays as it was
         else:
             if self._state is not None and self._state.shape[0] != n:
                 raise ValueError(

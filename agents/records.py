@@ -35,7 +35,7 @@ from fjm_agents.observers import OBS_C_SIZE, OBS_STATE_SIZE
 __all__ = ["SIGNAL_FIELDS", "SIGNALS", "SIGNALS_DTYPE", "STATE_FIELDS", "STATE_DTYPE", "INTERNAL_STATES",
            "NOMINAL_FIELDS", "RBCFC_FIELDS", "RBCFC_CONSTANTS_DTYPE", "CBC_FIELDS", "CBC_CONSTANTS_DTYPE", "AFCFC_FIELDS",
            "AFCFC_CONSTANTS_DTYPE", "CONSTANTS_DTYPE", "new_signals", "new_state", "new_constants",
-           "internal_states", "set_internal_states"]
+           "copy_records", "internal_states", "set_internal_states"]
 
 #: The signals of a control step, ``(name, unit, meaning)``; the fields of :data:`SIGNALS_DTYPE`.
 SIGNAL_FIELDS: tuple[tuple[str, str, str], ...] = (
@@ -200,6 +200,14 @@ def new_state(n: int) -> np.ndarray:
 def new_constants() -> np.ndarray:
     """An array of one constants record, all zero (a controller fills its nested record)."""
     return np.zeros(1, dtype=CONSTANTS_DTYPE)
+
+
+def copy_records(records: np.ndarray) -> np.ndarray:
+    """A writable C-contiguous copy of a record array, made from its bytes: numpy copies a nested
+    structured dtype field by field (16 µs for one controller state) and even allocates one slowly
+    (4 µs); this takes ~1 µs."""
+    source = np.ascontiguousarray(records)
+    return np.frombuffer(bytearray(source.tobytes()), dtype=source.dtype).reshape(source.shape)
 
 
 def internal_states(states: np.ndarray) -> np.ndarray:
