@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from fjm_agents import POLICIES, make_policy
-from fjm_agents.closed_loop import METRICS, run_closed_loop, work_size
+from fjm_agents.closed_loop import METRICS, new_step_values, run_closed_loop, work_size
 from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
@@ -282,11 +282,11 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     res = ep.residual
     if res is not None and res.target.shape != (n_steps,):
         raise ValueError(f"the residual's target must have n_steps = {n_steps} values, got {res.target.shape[0]}")
-    run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1)[0], c(policy.constants), policy.u_max, ki["act"],
-                    c(ki["x"]), c(ki["p"]), ki["w2_in"], c(ki["dist_terms"]), ki["dist_scale"], c(ki["ref_terms"]),
-                    c(ki["bound"]), ki["dt"], ki["substeps"], c(noise), noisy, c(ki["noise_std"]), c(ki["sensor"]), terms,
+    run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1)[0], c(policy.constants), policy.u_max, ki["plant"],
+                    ki["sensor"], ki["act"], c(ki["x"]), c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise), terms,
                     n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
-                    np.zeros(work_size(ki["substeps"])), record_every, False, rec_x, rec_ref, rec_d, rec_u, *_NO_SIGNALS,
+                    np.zeros(work_size(ki["substeps"])), *new_step_values(), record_every, False, rec_x, rec_ref, rec_d,
+                    rec_u, *_NO_SIGNALS,
                     CHANNEL_NONE if res is None else RESIDUAL_CHANNELS[res.channel],
                     _NO_RESIDUAL if res is None else res.target, 1.0 if res is None else res.filter_coef,
                     0.0 if res is None else res.k1, math.inf if res is None else res.k1_limit)

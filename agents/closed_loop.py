@@ -24,12 +24,13 @@ from fjm_agents.policy import ReferencePolicy
 from fjm_agents.residual_channels import CHANNEL_NONE
 from fjm_agents.signals import N_SIGNALS, SIGNALS
 from fjm_gym._jit import njit
-from fjm_gym._views import borrow, borrow_matrix, borrow_row, borrow_span
+from fjm_gym._views import borrow, borrow_matrix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms, time_terms_width
-from fjm_gym.step_kernel import OUT_D1, OUT_D2, OUT_SIZE, observe, true_disturbances
+from fjm_gym.records import MEASUREMENT, TRUE_VALUES
+from fjm_gym.step_kernel import observe, true_disturbances
 
-__all__ = ["run_closed_loop", "work_size", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
+__all__ = ["run_closed_loop", "work_size", "new_step_values", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
 
 #: Longest episode :func:`simulate` records (10⁷ control steps: 1000 s at 10 kHz, 3.7 GB).
 MAX_STEPS = 10_000_000
@@ -49,30 +50,37 @@ _NO_TERMS = np.zeros((0, 1))  # no shared time-only terms: each step computes it
 
 def work_size(n_sub: int) -> int:
     """Length of :func:`run_closed_loop`'s ``work`` for ``n_sub`` RK4 sub-steps."""
-    return OUT_SIZE + 9 + time_terms_width(n_sub)
+    return time_terms_width(n_sub)
+
+
+def new_step_values() -> tuple[np.ndarray, np.ndarray]:
+    """:func:`run_closed_loop`'s ``out`` and ``meas``: a :data:`fjm_gym.records.TRUE_VALUES` and a
+    :data:`fjm_gym.records.MEASUREMENT` array of length 1."""
+    return np.zeros(1, TRUE_VALUES), np.zeros(1, MEASUREMENT)
 
 
 @njit
-def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub,
-                    noise, noisy, noise_std, sensor, terms, n_steps, mse_lo, mse_hi, steady_start, settle_fraction, metrics,
-                    work, rec_every, rec_signals, rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig,
+def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_terms, noise, terms, n_steps,
+                    mse_lo, mse_hi, steady_start, settle_fraction, metrics, work, out, meas,
+                    rec_every, rec_signals, rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig,
                     res_channel, res_target, res_filt_coef, res_k1, res_k1_limit):
     """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
 
     :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``s`` its state,
-        ``c`` its constants, ``u_max`` the env's torque of action 1, ``act`` its actuator vector
-        (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`, :func:`fjm_gym.actuator.new_actuator`; advanced).
-    :param x, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub: the env's
-        (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``x`` is advanced.
-    :param noise: standardised noise rows (row ``k`` for the measurement at step ``k``), used
-        when ``noisy``; ``noise_std`` per state; ``sensor`` the sensor constants
-        (:func:`fjm_gym.sensors.sensor_constants`).
+        ``c`` its constants, ``u_max`` its torque of action 1.
+    :param plant, sensor, act: the env's records, arrays of length 1 (:data:`fjm_gym.records.PLANT`,
+        :data:`~fjm_gym.records.SENSOR`, :data:`~fjm_gym.records.ACTUATOR`:
+        :meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``act`` is advanced.
+    :param x, dist_terms, ref_terms: the env's (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``x`` is advanced.
+    :param noise: standardised noise rows (row ``k`` for the measurement at step ``k``), read
+        when ``sensor.noisy``.
     :param terms: the time-only terms of the first ``terms.shape[0]`` steps
         (:func:`fjm_gym.dynamics.fill_time_terms`, shared by episodes); later steps compute their own.
     :param mse_lo, mse_hi, steady_start, settle_fraction: :class:`fjm_agents.metrics.MetricDefinitions`.
     :param metrics: output, :data:`METRICS` (NaN where a window was not reached).
-    :param work: scratch, :func:`work_size` ``(n_sub)`` floats (an argument, so that it outlives the
-        borrowed views of it the loop uses: numba frees a local array after its last use).
+    :param work: scratch, :func:`work_size` ``(n_sub)`` floats; ``out``, ``meas``: scratch records
+        (:func:`new_step_values`). Arguments, so that they outlive the borrowed view and the records
+        the loop uses: numba frees a local array after its last use.
     :param rec_every: record every ``rec_every``-th time point (0: none); row j is time
         ``j·rec_every·dt``: into ``rec_x`` the true state, ``rec_ref`` the reference, ``rec_d``
         the true ``(d1, d2)``, ``rec_u`` the torque the plant received from then (the period's
@@ -89,20 +97,22 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
     when a controller output that is not finite made the state non-finite; the env would
     refuse such an action with a ValueError).
     """
-    out = borrow_span(work, 0, OUT_SIZE)  # the true values at the current state: state, reference, d1, d2, e1
-    meas = borrow_span(work, OUT_SIZE, 9)  # the measurement
-    scratch = borrow_span(work, OUT_SIZE + 9, time_terms_width(n_sub))  # the time-only terms of a step
-    # Borrowed views (fjm_gym._views) of everything the step passes to inlined kernels: the
+    # The records (fjm_gym.records) and their nested fields carry no reference count.
+    plant, sensor, act, out, meas = plant[0], sensor[0], act[0], out[0], meas[0]
+    dt = plant.dt
+    n_sub = plant.n_sub
+    scratch = borrow(work)  # the time-only terms of a step
+    # Borrowed views (fjm_gym._views) of the arrays the step passes to inlined kernels: the
     # same numbers, without counting references in the loop. Needed: a 10 s RBCFC episode takes
     # 197 ns per step with them, 477 ns with plain arrays and slices (CPU time, medians of 5 on two
     # loaded cores; `python benchmarks/bench_core.py`, figure 4).
-    s, c, x, p, bound, noise_std = borrow(s), borrow(c), borrow(x), borrow(p), borrow(bound), borrow(noise_std)
-    sensor, noise, act = borrow(sensor), borrow_matrix(noise), borrow(act)
+    s, c, x, noise = borrow(s), borrow(c), borrow(x), borrow_matrix(noise)
     dist_terms, ref_terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms)
-    observe(0.0, x, p, w2_in, dist_terms, dist_scale, ref_terms, out)
-    b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
+    observe(plant, 0.0, x, dist_terms, ref_terms, out)
+    oref = out.ref
+    b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, plant.dist_scale)
     n_shared = terms.shape[0]
-    band = settle_fraction * abs(x[0] - out[4])
+    band = settle_fraction * abs(x[0] - oref[0])
     t_s = math.nan
     mse_sum = 0.0
     mse_n = 0
@@ -120,7 +130,7 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
     for k in range(n_steps + 1):
         # -- the metrics at t_k (e1 exactly as the env's observe computes it)
         t = k * dt
-        e1 = x[0] - out[4]
+        e1 = x[0] - oref[0]
         ae1 = abs(e1)
         if math.isnan(t_s) and ae1 <= band:
             t_s = t
@@ -141,9 +151,9 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
             for i in range(4):
                 rec_x[r, i] = x[i]
             for i in range(5):
-                rec_ref[r, i] = out[4 + i]
-            rec_d[r, 0] = out[OUT_D1]
-            rec_d[r, 1] = out[OUT_D2]
+                rec_ref[r, i] = oref[i]
+            rec_d[r, 0] = out.d1
+            rec_d[r, 1] = out.d2
         if k == n_steps:
             break
         # -- the step
@@ -153,21 +163,22 @@ def run_closed_loop(kind, s, c, u_max, act, x, p, w2_in, dist_terms, dist_scale,
             row = scratch
             step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
         diverged, u, applied, b1, b2 = closed_loop_step(
-            kind, s, c, u_max, act, x, out, meas, noise, k, noisy, noise_std, bound, sensor,
+            kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, k,
             res_channel, res_target[k] if res_channel >= 0 else 0.0, applied, res_filt_coef, res_k1, res_k1_limit,
-            dt, n_sub, p, w2_in, dist_terms, dist_scale, row, b1, b2)
+            dist_terms, row, b1, b2)
         if record:
             rec_u[r] = math.nan if diverged else u  # a torque not followed by a state is not recorded
             if rec_signals:
+                mx = meas.x
                 for i in range(4):
-                    rec_meas[r, i] = meas[i]
+                    rec_meas[r, i] = mx[i]
                 for i in range(N_SIGNALS):
                     rec_sig[r, i] = s[i]
         if diverged:  # the last finite state stays (as env.step)
             done = k
             break
         if rec_every > 0 and (k + 1) % rec_every == 0:  # d1, d2 at the next time point, recorded
-            true_disturbances(out, row, n_sub, dist_scale, b1, b2, p, w2_in)
+            true_disturbances(plant, row, b1, b2, out)
         au = abs(u)
         if au > max_u:
             max_u = au
@@ -248,11 +259,10 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     rec_meas, rec_u, rec_sig = np.zeros((m, 4)), np.zeros(m), np.zeros((m, N_SIGNALS))
     c = np.ascontiguousarray
     defs = PAPER_DEFINITIONS
-    done = run_closed_loop(KIND_IDS[policy.kind], s, c(policy.constants), policy.u_max, k["act"], k["x"], c(k["p"]),
-                           k["w2_in"], c(k["dist_terms"]), k["dist_scale"], c(k["ref_terms"]), c(k["bound"]), k["dt"],
-                           k["substeps"], noise, bool(np.any(k["noise_std"] > 0)), c(k["noise_std"]), c(k["sensor"]),
-                           _NO_TERMS, n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start,
-                           defs.settle_fraction, np.empty(len(METRICS)), np.zeros(work_size(k["substeps"])), 1, True,
+    done = run_closed_loop(KIND_IDS[policy.kind], s, c(policy.constants), policy.u_max, k["plant"], k["sensor"],
+                           k["act"], k["x"], c(k["dist_terms"]), c(k["ref_terms"]), noise, _NO_TERMS, n_steps,
+                           defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction,
+                           np.empty(len(METRICS)), np.zeros(work_size(k["substeps"])), *new_step_values(), 1, True,
                            rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig, CHANNEL_NONE, _NO_RESIDUAL, 1.0, 0.0, math.inf)
     # What diverged: the controller (a non-finite torque, which predict() would raise as
     # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.

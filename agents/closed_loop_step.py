@@ -17,50 +17,51 @@ from fjm_agents.controller_kernels import RBCFC_ID, controller_act_sin
 from fjm_agents.residual_channels import residual_inputs
 from fjm_agents.signals import SIG_ACTION
 from fjm_gym._jit import njit_inline
-from fjm_gym._views import borrow_span
 from fjm_gym.step_kernel import measure, plant_period
 
 __all__ = ["closed_loop_step"]
 
 
 @njit_inline
-def closed_loop_step(kind, s, c, u_max, act, x, out, meas, noise, i, noisy, noise_std, bound, sensor,
+def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, i,
                      res_channel, res_target, res_applied, res_filt_coef, res_k1, res_k1_limit,
-                     dt, n_sub, p, w2_in, dist_terms, dist_scale, row, b1_0, b2_0):
+                     dist_terms, row, b1_0, b2_0):
     """One control step of controller ``kind`` on the FJM plant, from the state ``x``.
 
-    1. measurement: ``meas`` = the measured state and the reference, from ``out`` (the true values
-       at ``x``) with noise row ``i`` and the sensor constants ``sensor``
-       (:func:`fjm_gym.step_kernel.measure`);
+    1. measurement: ``meas`` (:data:`fjm_gym.records.MEASUREMENT`) = the measured state and the
+       reference, from ``out`` (:data:`fjm_gym.records.TRUE_VALUES`, the true values at ``x``)
+       with noise row ``i`` and the sensor's record ``sensor`` (:func:`fjm_gym.step_kernel.measure`);
     2. residual (``res_channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
        agent's ``res_target`` and the previously applied ``res_applied``);
     3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; state ``s``,
-       constants ``c``), which returns the float32 action as ``policy.predict`` does;
-    4. actuator, plant over ``dt``, divergence (:func:`fjm_gym.step_kernel.plant_period` with the
-       actuator vector ``act``, advanced in place, the step's time-only terms ``row`` and the state
-       parts ``b1_0, b2_0`` at ``x``).
+       constants ``c``, its torque of action 1 ``u_max``), which returns the float32 action as
+       ``policy.predict`` does;
+    4. actuator, plant over ``plant.dt``, divergence (:func:`fjm_gym.step_kernel.plant_period`
+       with the plant's record ``plant``, the actuator's record ``act``, advanced in place, the
+       step's time-only terms ``row`` and the state parts ``b1_0, b2_0`` at ``x``).
 
     :returns: ``(diverged, u, applied, b1, b2)``: whether the plant left its bounds (``x``,
         ``out`` as before the step), the torque the plant received (N·m, the period's mean), the
         residual action applied now, and the state parts at the new state (the next step's ``b1_0, b2_0``).
     """
-    measure(out, noise, i, noisy, noise_std, bound, sensor, meas)
+    measure(sensor, plant.bound, out, noise, i, meas)
+    mx = meas.x
+    mref = meas.ref
     sin_q = math.sin(x[0])
     # The RBCFC needs sin of the measured q, the plant's first RK4 stage sin of the true q: one
     # sin when they are the same number (a zero is left out: ±0 are equal but their sines differ in sign).
-    if meas[0] == x[0] and x[0] != 0.0:
+    if mx[0] == x[0] and x[0] != 0.0:
         sin_m = sin_q
     elif kind == RBCFC_ID:
-        sin_m = math.sin(meas[0])
+        sin_m = math.sin(mx[0])
     else:
         sin_m = 0.0  # not read by the other controllers
     a1_res = 0.0
     u_res = 0.0
     if res_channel >= 0:
         a1_res, u_res, res_applied = residual_inputs(res_channel, res_target, res_applied, res_filt_coef, res_k1,
-                                                     res_k1_limit, meas[0] - meas[4])
-    # borrowed views (fjm_gym._views): a slice per step would cost reference counting in the loop
-    controller_act_sin(kind, s, c, borrow_span(meas, 0, 4), sin_m, borrow_span(meas, 4, 5), a1_res, u_res, u_max)
-    diverged, _, u, b1, b2 = plant_period(x, s[SIG_ACTION], u_max, act, dt, n_sub, p, w2_in, dist_terms, dist_scale,
-                                          row, sin_q, b1_0, b2_0, bound, out)
+                                                     res_k1_limit, mx[0] - mref[0])
+    # meas.x and meas.ref are views of the record's memory, without reference counting
+    controller_act_sin(kind, s, c, mx, sin_m, mref, a1_res, u_res, u_max)
+    diverged, _, u, b1, b2 = plant_period(plant, x, s[SIG_ACTION], act, dist_terms, row, sin_q, b1_0, b2_0, out)
     return diverged, u, res_applied, b1, b2

@@ -15,7 +15,8 @@ from fjm_gym.env import FJMEnv, action_to_float
 from fjm_agents.residual_kernel import (
     CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step, residual_observation,
 )
-from fjm_gym.step_kernel import NOISE_BLOCK, OUT_E1, OUT_SIZE, observe
+from fjm_gym.records import MEASUREMENT, TRUE_VALUES
+from fjm_gym.step_kernel import NOISE_BLOCK, observe
 
 __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
 
@@ -277,8 +278,8 @@ class FJMResidualEnv(gym.Env):
         top = 0.0 if reward_baseline == "none" else (math.log10(1 + math.pi / self.error_floor)
                                                      + self.torque_weight * math.log10(1 + inner.u_max))
         self.reward_range = (self.divergence_reward, top)
-        self._out = np.zeros(OUT_SIZE)
-        self._meas = np.zeros(9)
+        self._out = np.zeros(1, TRUE_VALUES)  # the true values at the current state (fjm_gym.records)
+        self._meas = np.zeros(1, MEASUREMENT)  # the last measurement
         self._s = new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
@@ -321,9 +322,9 @@ class FJMResidualEnv(gym.Env):
             channel, filt, coef = CHANNEL_ALPHA1, np.zeros(1), 1.0
         else:
             channel, filt, coef = self._channel, self._filt, self.action_filter_coef
-        result = residual_agent_step(self._kind, self._s, self._c, self._u_max, self._act, self._x, self._k,
-                                     *self._plant, self._noise, self._noise_std, self._sensor, n, channel, target, filt,
-                                     coef, self._k1, self.k1_scale_limit, self._out, self._meas, self._d_prev, prev_action,
+        result = residual_agent_step(self._kind, self._s, self._c, self._u_max, self._plant, self._sensor, self._act,
+                                     self._x, self._k, *self._tables, self._noise, n, channel, target, filt, coef, self._k1,
+                                     self.k1_scale_limit, self._out, self._meas, self._d_prev, prev_action,
                                      self.residual_scale, self._obs64)
         self._k += result[0]
         return result
@@ -350,16 +351,17 @@ class FJMResidualEnv(gym.Env):
         self._act = ki["act"]  # the actuator (fjm_gym.actuator), at rest: advanced like the state
         self._u_max = ki["u_max"]
         self._noise_std = ki["noise_std"]
-        self._sensor = ki["sensor"]
-        self._plant = (ki["p"], ki["w2_in"], ki["dist_terms"], ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"],
-                       ki["substeps"])
+        self._sensor = ki["sensor"]  # the records of the sensor and the plant (fjm_gym.records), length 1
+        self._plant = ki["plant"]
+        self._tables = (ki["dist_terms"], ki["ref_terms"])
         self._new_noise_ring()
         self._s = self._new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
         self._filt[0] = 0.0
-        observe(0.0, self._x, *self._plant[:5], self._out)
-        self._meas[:] = self._out[:9]
+        observe(self._plant[0], 0.0, self._x, *self._tables, self._out[0])
+        self._meas["x"] = self._out["x"]
+        self._meas["ref"] = self._out["ref"]
         if start_time is None and self.start == "snapshot":
             n_max = int(round(self.start_time_max / self.dt))
             start_time = self.np_random.integers(0, n_max + 1) * self.dt
@@ -377,7 +379,7 @@ class FJMResidualEnv(gym.Env):
         if self.reward_baseline == "base":  # the shadow base-only run starts from this state
             self._shadow = [self._s.copy(), self._x.copy(), self._out.copy(), self._meas.copy(), self._d_prev.copy(),
                             np.zeros_like(self._obs64), self._act.copy()]
-        residual_observation(self._meas, self._out[4:9], self._s, self._d_prev, 0.0, self._obs64)
+        residual_observation(self._meas["x"][0], self._out["ref"][0], self._s, self._d_prev, 0.0, self._obs64)
         info = {"time": self._k * self.fjm.dt, "params": self.fjm.true_params}
         if self.render_mode == "human":  # the episode's first frame (at the snapshot's time), as FJM-v0's reset shows it
             self.fjm.restart_rendering()
@@ -388,7 +390,7 @@ class FJMResidualEnv(gym.Env):
         """The float32 observation of the ``observation`` option (the full one is computed by the kernel)."""
         if self.observation == "full":
             return self._obs64.astype(np.float32)
-        r = self._out[4:9]
+        r = self._out["ref"][0]
         obs = np.array([r[0], r[1], r[2], r[3] / 10.0, r[4] / 100.0, self._obs64[13]])
         return np.clip(obs, -10.0, 10.0).astype(np.float32)
 
@@ -399,7 +401,7 @@ class FJMResidualEnv(gym.Env):
             return None
         s, x, out, meas, d_prev, obs, act = self._shadow
         done, diverged, sum_e2, _, sum_u2 = residual_agent_step(
-            self._kind, s, self._c, self._u_max, act, x, k0, *self._plant, self._noise, self._noise_std, self._sensor, n,
+            self._kind, s, self._c, self._u_max, self._plant, self._sensor, act, x, k0, *self._tables, self._noise, n,
             CHANNEL_ALPHA1, 0.0, np.zeros(1), 1.0, 0.0, math.inf, out, meas, d_prev, 0.0, 1.0, obs)
         if diverged:
             self._shadow = None
@@ -430,7 +432,7 @@ class FJMResidualEnv(gym.Env):
         self._prev_action = a
         obs = self._agent_observation()
         info = {
-            "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[OUT_E1]),
+            "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[0]["e1"]),
             "torque": float(self._s[1]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
             "diverged": diverged,
         }

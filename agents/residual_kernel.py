@@ -12,43 +12,44 @@ from fjm_agents.signals import SIG_D1, SIG_D2, SIG_U_CMD, SIG_X2_HAT, SIG_X4_HAT
 from fjm_gym._jit import njit
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms, time_terms_width
-from fjm_gym.step_kernel import OUT_E1
 
 __all__ = ["CHANNEL_ALPHA1", "CHANNEL_TORQUE", "CHANNEL_K1_SCALE", "residual_inputs", "residual_control_steps",
            "residual_observation", "residual_agent_step"]
 
 
 @njit
-def residual_control_steps(kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt,
-                           n_sub, noise, noise_std, sensor, n, channel, target, filt, filt_coef, k1, k1_limit, out, meas):
+def residual_control_steps(kind, s, c, u_max, plant, sensor, act, x, k0, dist_terms, ref_terms, noise, n, channel,
+                           target, filt, filt_coef, k1, k1_limit, out, meas):
     """Run ``n`` control steps from step ``k0`` with the agent's residual ``target`` held.
 
-    ``act`` is the env's actuator vector (:mod:`fjm_gym.actuator`), advanced like the state ``x``.
-    ``out`` holds the env's observation buffer at step ``k0`` (true state, reference, ...) and is
-    advanced; ``meas`` (9 entries) receives the last observation (measured state, reference). ``noise`` is a ring
+    ``plant``, ``sensor``, ``act``, ``out`` and ``meas`` are record arrays of length 1
+    (:mod:`fjm_gym.records`: the env's plant, sensor and actuator, the last two advanced like the
+    state ``x``). ``out`` holds the true values at step ``k0`` (true state, reference, ...) and is
+    advanced; ``meas`` receives the last measurement (measured state, reference). ``noise`` is a ring
     buffer: step ``k`` reads row ``k % len(noise)``, which must hold row ``k`` of the env's noise stream (the
-    caller keeps the table bounded that way); ``sensor`` the sensor constants (:mod:`fjm_gym.sensors`). ``filt[0]`` is the applied action, advanced at every
+    caller keeps the table bounded that way). ``filt[0]`` is the applied action, advanced at every
     control step by :func:`fjm_agents.residual_channels.residual_inputs` with ``channel, filt_coef, k1, k1_limit``.
     Each step is the one closed-loop step (:func:`fjm_agents.closed_loop_step.closed_loop_step`), i.e. exactly
     ``env.step(base.predict(obs))`` of FJM-v0 (same kernels, same noise row ``k``), with the
     residual entering the base controller. Returns ``(steps done, diverged, Σ e1², max |e1|, Σ u²)``
     over the true ``e1`` and the torque the plant received at each step.
     """
+    plant, sensor, act, out, meas = plant[0], sensor[0], act[0], out[0], meas[0]
     sum_e2 = 0.0
     max_e = 0.0
     sum_u2 = 0.0
-    row = np.empty(time_terms_width(n_sub))
-    b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
+    row = np.empty(time_terms_width(plant.n_sub))
+    b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, plant.dist_scale)
     for j in range(n):
         k = k0 + j
-        step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
+        step_time_terms(k, plant.dt, plant.n_sub, dist_terms, ref_terms, row)
         diverged, u, filt[0], b1, b2 = closed_loop_step(
-            kind, s, c, u_max, act, x, out, meas, noise, k % noise.shape[0], True, noise_std, bound, sensor,
-            channel, target, filt[0], filt_coef, k1, k1_limit, dt, n_sub, p, w2_in, dist_terms, dist_scale, row, b1, b2)
+            kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, k % noise.shape[0],
+            channel, target, filt[0], filt_coef, k1, k1_limit, dist_terms, row, b1, b2)
         if diverged:
             return j, True, sum_e2, max_e, sum_u2
         sum_u2 += u * u
-        e1 = out[OUT_E1]
+        e1 = out.e1
         sum_e2 += e1 * e1
         if abs(e1) > max_e:
             max_e = abs(e1)
@@ -63,7 +64,8 @@ def _slog(x):
 @njit
 def residual_observation(meas, ref, s, d_prev, prev_action, obs):
     """Fill the agent's observation (:data:`fjm_agents.residual_env.OBSERVATION_NAMES`), clipped to ±10,
-    and store the current estimates in ``d_prev`` for the next call."""
+    and store the current estimates in ``d_prev`` for the next call (``meas``: the measured state,
+    ``ref``: the reference)."""
     d1 = s[SIG_D1]
     d2 = s[SIG_D2]
     # With encoders the speeds are not measured (NaN, fjm_gym.sensors): the base's observer
@@ -94,17 +96,17 @@ def residual_observation(meas, ref, s, d_prev, prev_action, obs):
 
 
 @njit
-def residual_agent_step(kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub,
-                        noise, noise_std, sensor, n, channel, target, filt, filt_coef, k1, k1_limit, out, meas, d_prev,
-                        prev_action, action_scale, obs):
-    """One agent step in one call: :func:`residual_control_steps` then :func:`residual_observation`.
+def residual_agent_step(kind, s, c, u_max, plant, sensor, act, x, k0, dist_terms, ref_terms, noise, n, channel, target,
+                        filt, filt_coef, k1, k1_limit, out, meas, d_prev, prev_action, action_scale, obs):
+    """One agent step in one call: :func:`residual_control_steps` then :func:`residual_observation`
+    (``plant``, ``sensor``, ``act``, ``out``, ``meas``: record arrays of length 1, as there).
 
     The observation's "previous action" is ``prev_action`` when the action is held
     (``filt_coef`` 1), else the applied action at the step's end, ``filt[0] / action_scale``.
     """
     done, diverged, sum_e2, max_e, sum_u2 = residual_control_steps(
-        kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub, noise, noise_std, sensor,
-        n, channel, target, filt, filt_coef, k1, k1_limit, out, meas)
+        kind, s, c, u_max, plant, sensor, act, x, k0, dist_terms, ref_terms, noise, n, channel, target, filt, filt_coef,
+        k1, k1_limit, out, meas)
     shown = prev_action if filt_coef == 1.0 else filt[0] / action_scale
-    residual_observation(meas, out[4:9], s, d_prev, shown, obs)
+    residual_observation(meas[0].x, out[0].ref, s, d_prev, shown, obs)
     return done, diverged, sum_e2, max_e, sum_u2

@@ -16,7 +16,7 @@ from fjm_agents.residual_env import FJMResidualEnv
 from fjm_agents.residual_kernel import residual_agent_step
 from fjm_gym import EPISODE_STEPS
 from fjm_gym.env import actions_to_array
-from fjm_gym.step_kernel import OUT_E1
+from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, TRUE_VALUES
 from fjm_gym.vector_env import check_vector_arguments, copy_seeds, reset_mask, serial_and_parallel
 
 __all__ = ["FJMResidualVectorEnv", "UNSUPPORTED_OPTIONS"]
@@ -31,27 +31,26 @@ UNSUPPORTED_OPTIONS = {
 # Layout of the constants of the compiled agent step.
 (R_SCALE, R_EFFORT, R_CHATTER, R_TORQUE_W, R_FLOOR, R_DIV_REWARD, R_MAX_STEPS, R_DT, R_FULL_OBS, R_N_CTRL,
  R_KIND, R_CHANNEL, R_FILT_COEF, R_K1, R_K1_LIMIT, R_U_MAX, R_N_SUB, R_TWO, R_SIZE) = range(19)
-# Layout of the per-copy plant rows: [M, g, L, K, I, J], the inertia dividing w2, the disturbance scale.
-PAR_P, PAR_W2_IN, PAR_SCALE, PAR_SIZE = slice(0, 6), 6, 7, 8
 # Columns of the per-copy info block, in the order of the keys.
 _INFO_KEYS = ("time", "e1_rms", "e1_max", "e1", "torque", "torque_rms", "residual")
 I_TIME, I_E1_RMS, I_E1_MAX, I_E1, I_TORQUE, I_TORQUE_RMS, I_RESIDUAL, I_SIZE = range(8)
 
 
-def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref, n_ref, bound, noise, noise_std, sensor,
+def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n_dist, ref, n_ref, noise,
                  filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated, truncated):
     """One FJMResidual-v0 agent step of every copy ``i`` with ``skip[i]`` False: the env's own
     agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, ``action_every`` control
     steps of the one closed-loop step) on the copy's rows, then ``FJMResidualEnv.step``'s
     reward, observation and info, in the same operations. Compiled for one core and for all
-    cores (:func:`fjm_gym.vector_env.serial_and_parallel`).
+    cores (:func:`fjm_gym.vector_env.serial_and_parallel`). ``plant``, ``act``, ``out``, ``meas``:
+    one record per copy (:mod:`fjm_gym.records`); ``sensor``: one for all.
 
     Returns the first copy whose action is not finite (then nothing was changed), or −1.
     """
     for i in range(x.shape[0]):
         if not skip[i] and not math.isfinite(actions[i]):
             return i
-    kind, channel, n_sub = int(consts[R_KIND]), int(consts[R_CHANNEL]), int(consts[R_N_SUB])
+    kind, channel = int(consts[R_KIND]), int(consts[R_CHANNEL])
     n, scale, dt = int(consts[R_N_CTRL]), consts[R_SCALE], consts[R_DT]
     for i in prange(x.shape[0]):
         if skip[i]:
@@ -63,10 +62,9 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
             a = 1.0
         res = a * scale
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, s[i], c, consts[R_U_MAX], act[i], x[i], k[i], par[i, PAR_P], par[i, PAR_W2_IN], dist[i, :n_dist[i]],
-            par[i, PAR_SCALE], ref[i, :n_ref[i]], bound, dt, n_sub, noise[i], noise_std, sensor, n, channel, res,
-            filt[i], consts[R_FILT_COEF], consts[R_K1], consts[R_K1_LIMIT], out[i], meas[i], d_prev[i], a, scale,
-            obs64[i])
+            kind, s[i], c, consts[R_U_MAX], plant[i:i + 1], sensor, act[i:i + 1], x[i], k[i], dist[i, :n_dist[i]],
+            ref[i, :n_ref[i]], noise[i], n, channel, res, filt[i], consts[R_FILT_COEF], consts[R_K1], consts[R_K1_LIMIT],
+            out[i:i + 1], meas[i:i + 1], d_prev[i], a, scale, obs64[i])
         k[i] += done
         # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last bit
         # for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from making
@@ -89,16 +87,17 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
             for m in range(obs.shape[1]):
                 obs[i, m] = np.float32(obs64[i, m])
         else:  # observation="reference": y_d, ẏ_d, ÿ_d, y_d⁽³⁾/10, y_d⁽⁴⁾/100, the previous action
-            obs[i, 0] = np.float32(min(max(out[i, 4], -10.0), 10.0))
-            obs[i, 1] = np.float32(min(max(out[i, 5], -10.0), 10.0))
-            obs[i, 2] = np.float32(min(max(out[i, 6], -10.0), 10.0))
-            obs[i, 3] = np.float32(min(max(out[i, 7] / 10.0, -10.0), 10.0))
-            obs[i, 4] = np.float32(min(max(out[i, 8] / 100.0, -10.0), 10.0))
+            r = out[i].ref
+            obs[i, 0] = np.float32(min(max(r[0], -10.0), 10.0))
+            obs[i, 1] = np.float32(min(max(r[1], -10.0), 10.0))
+            obs[i, 2] = np.float32(min(max(r[2], -10.0), 10.0))
+            obs[i, 3] = np.float32(min(max(r[3] / 10.0, -10.0), 10.0))
+            obs[i, 4] = np.float32(min(max(r[4] / 100.0, -10.0), 10.0))
             obs[i, 5] = np.float32(min(max(obs64[i, 13], -10.0), 10.0))
         info[i, I_TIME] = k[i] * dt
         info[i, I_E1_RMS] = e_rms
         info[i, I_E1_MAX] = max_e
-        info[i, I_E1] = out[i, OUT_E1]
+        info[i, I_E1] = out[i].e1
         info[i, I_TORQUE] = s[i, 1]
         info[i, I_TORQUE_RMS] = math.sqrt(sum_u2 / max(done, 1))
         info[i, I_RESIDUAL] = res
@@ -214,16 +213,16 @@ class FJMResidualVectorEnv(VectorEnv):
     def _allocate(self, env: FJMResidualEnv) -> None:
         """The arrays of all copies, shaped after a reset copy ``env``."""
         n = self.num_envs
-        p, w2_in, dist, scale, ref, bound, dt, n_sub = env._plant
-        self._bound, self._noise_std, self._sensor = bound.copy(), env._noise_std.copy(), env._sensor.copy()
+        dist, ref = env._tables
+        self._sensor = env._sensor.copy()
         self._arrays = {
-            "s": np.zeros((n, env._s.shape[0])), "act": np.zeros((n, env._act.shape[0])), "x": np.zeros((n, 4)),
+            "s": np.zeros((n, env._s.shape[0])), "act": np.zeros(n, ACTUATOR), "x": np.zeros((n, 4)),
             "k": np.zeros(n, dtype=np.int64),
-            "elapsed": np.zeros(n, dtype=np.int64), "par": np.zeros((n, PAR_SIZE)),
+            "elapsed": np.zeros(n, dtype=np.int64), "plant": np.zeros(n, PLANT),
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "n_dist": np.zeros(n, dtype=np.int64),
             "ref": np.zeros((n, max(1, ref.shape[0]), 4)), "n_ref": np.zeros(n, dtype=np.int64),
             "noise": np.zeros((n, *env._noise.shape)), "noise_end": np.zeros(n, dtype=np.int64),
-            "filt": np.zeros((n, 1)), "out": np.zeros((n, env._out.shape[0])), "meas": np.zeros((n, env._meas.shape[0])),
+            "filt": np.zeros((n, 1)), "out": np.zeros(n, TRUE_VALUES), "meas": np.zeros(n, MEASUREMENT),
             "d_prev": np.zeros((n, 2)), "prev_action": np.zeros(n), "obs64": np.zeros((n, env._obs64.shape[0])),
         }
 
@@ -233,18 +232,15 @@ class FJMResidualVectorEnv(VectorEnv):
         if self._arrays is None:
             self._allocate(env)
         arr = self._arrays
-        p, w2_in, dist, scale, ref, *_ = env._plant
+        dist, ref = env._tables
         for name, table, width in (("dist", dist, 5), ("ref", ref, 4)):
             if table.shape[0] > arr[name].shape[1]:  # a drawn disturbance or reference with more terms: widen
                 arr[name] = np.concatenate([arr[name], np.zeros((self.num_envs, table.shape[0] - arr[name].shape[1],
                                                                  width))], axis=1)
             arr[name][i, :table.shape[0]] = table
             arr["n_" + name][i] = table.shape[0]
-        arr["par"][i, PAR_P] = p
-        arr["par"][i, PAR_W2_IN] = w2_in
-        arr["par"][i, PAR_SCALE] = scale
-        for name in ("s", "act", "x", "out", "meas", "d_prev", "obs64", "filt", "noise"):
-            arr[name][i] = getattr(env, "_" + name)
+        for name in ("plant", "s", "act", "x", "out", "meas", "d_prev", "obs64", "filt", "noise"):
+            arr[name][i:i + 1] = getattr(env, "_" + name)
         arr["k"][i] = env._k
         arr["noise_end"][i] = env._noise_end
         arr["prev_action"][i] = 0.0
@@ -303,8 +299,8 @@ class FJMResidualVectorEnv(VectorEnv):
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
         bad = (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
-            a, skip, arr["s"], self._c, arr["act"], arr["x"], arr["k"], arr["elapsed"], arr["par"], arr["dist"],
-            arr["n_dist"], arr["ref"], arr["n_ref"], self._bound, arr["noise"], self._noise_std, self._sensor, arr["filt"],
+            a, skip, arr["s"], self._c, arr["plant"], self._sensor, arr["act"], arr["x"], arr["k"], arr["elapsed"],
+            arr["dist"], arr["n_dist"], arr["ref"], arr["n_ref"], arr["noise"], arr["filt"],
             arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"], arr["obs64"], self._consts, obs, rew, info,
             terminated, truncated)
         if bad >= 0:

@@ -37,7 +37,7 @@ import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import RBCFC
 from fjm_agents import batch
 from fjm_agents.batch import Episode, default_workers, episode_grid, run_batch
-from fjm_agents.closed_loop import run_closed_loop, work_size
+from fjm_agents.closed_loop import new_step_values, run_closed_loop, work_size
 from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.residual_channels import CHANNEL_NONE
 from fjm_agents.metrics import PAPER_DEFINITIONS
@@ -117,12 +117,11 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
     defs = PAPER_DEFINITIONS
 
     def run():
-        kernel(KIND_IDS["rbcfc"], policy.new_state(1)[0], policy.constants, policy.u_max, k["act"].copy(), k["x"].copy(),
-                        k["p"], k["w2_in"], k["dist_terms"], k["dist_scale"], k["ref_terms"], k["bound"], k["dt"],
-                        k["substeps"], none2, False, k["noise_std"], k["sensor"], table, n, defs.mse_window[0],
-                        defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
-                        np.zeros(work_size(k["substeps"])), 0, False, none2, none2,
-                        none2, none1, none2, none2, CHANNEL_NONE, none1, 1.0, 0.0, math.inf)
+        kernel(KIND_IDS["rbcfc"], policy.new_state(1)[0], policy.constants, policy.u_max, k["plant"], k["sensor"],
+               k["act"].copy(), k["x"].copy(), k["dist_terms"], k["ref_terms"], none2, table, n, defs.mse_window[0],
+               defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
+               np.zeros(work_size(k["substeps"])), *new_step_values(), 0, False, none2, none2,
+               none2, none1, none2, none2, CHANNEL_NONE, none1, 1.0, 0.0, math.inf)
 
     run()
     return run
@@ -264,11 +263,8 @@ def bench_views(args: Args) -> None:
 
     source = textwrap.dedent(inspect.getsource(closed_loop.run_closed_loop.py_func)).replace("@njit\n", "")
     plain = "\n".join(line for line in source.splitlines()
-                      if not line.lstrip().startswith(("s, c, x, p, bound", "sensor, noise, act =", "dist_terms, ref_terms =")))
-    for borrowed, array in (("borrow_span(work, 0, OUT_SIZE)", "work[0:OUT_SIZE]"),
-                            ("borrow_span(work, OUT_SIZE, 9)", "work[OUT_SIZE:OUT_SIZE + 9]"),
-                            ("borrow_span(work, OUT_SIZE + 9, time_terms_width(n_sub))", "work[OUT_SIZE + 9:]"),
-                            ("borrow_span(meas, 0, 4), borrow_span(meas, 4, 5)", "meas[0:4], meas[4:9]"),
+                      if not line.lstrip().startswith(("s, c, x, noise =", "dist_terms, ref_terms =")))
+    for borrowed, array in (("borrow(work)", "work"),
                             ("borrow_row(terms, k)", "terms[k]")):
         plain = plain.replace(borrowed, array)
     assert "borrow(" not in plain and "borrow_" not in plain, "bench_views: the runner changed; update the replacements"

@@ -14,7 +14,7 @@ slew-rate limit R (``FJMConfig.torque_rate_limit``, N·m/s) and an optional firs
 With ``c`` held over the control period this is solved exactly (a ramp at ±R while
 ``|c − u| > Rτ``, then the exponential approach); the plant receives the *mean* of ``u`` over the
 period, held over its RK4 sub-steps (the exact torque impulse of the period), and ``u`` at the end
-of the period is the actuator's state for the next one (``act[ACT_U]``, zero at reset: the motor
+of the period is the actuator's state for the next one (``act.u``, zero at reset: the motor
 starts without torque). Both off (the default): ``u = c``, exactly today's numbers. The controllers' side of the action channel,
 :func:`action_of_torque`, is here too: a reference policy returns ``float32(u / u_max)``
 (stable-baselines3's action dtype), so the compiled loops round exactly as
@@ -29,15 +29,10 @@ from typing import Any
 import numpy as np
 
 from fjm_gym._jit import njit_inline
+from fjm_gym.records import ACTUATOR
 
-__all__ = ["clip_action", "torque_of_action", "action_of_torque", "actuator_parameters", "new_actuator",
-           "reset_actuator", "actuate", "check_actuator_option", "ACT_SIZE", "ACT_U"]
-
-#: Layout of an actuator vector ``act``: the parameters from :func:`actuator_parameters`
-#: (R in N·m/s, ``inf`` = no slew limit; τ in s, 0 = no lag; ``exp(−dt/τ)``; ``τ(1 − exp(−dt/τ))/dt``)
-#: then the state ``u`` (N·m, the torque at the last sample).
-ACT_RATE, ACT_TAU, ACT_DECAY, ACT_MEAN, ACT_U = range(5)
-ACT_SIZE = 5
+__all__ = ["clip_action", "torque_of_action", "action_of_torque", "new_actuator", "reset_actuator", "actuate",
+           "check_actuator_option"]
 
 
 @njit_inline
@@ -89,8 +84,8 @@ def check_actuator_option(name: str, value: Any) -> float | None:
 _UNITS = {"torque_rate_limit": "N·m/s", "torque_lag": "s"}
 
 
-def actuator_parameters(torque_rate_limit: float | None, torque_lag: float | None, dt: float) -> np.ndarray:
-    """The constant part of an actuator vector (``act[:ACT_U]``).
+def new_actuator(torque_rate_limit: float | None, torque_lag: float | None, dt: float) -> np.ndarray:
+    """An actuator at rest (no torque): a :data:`fjm_gym.records.ACTUATOR` array of length 1.
 
     :param torque_rate_limit: slew-rate limit R of the torque (N·m/s, > 0) or None (off).
     :param torque_lag: time constant τ of the first-order lag (s, > 0) or None (off).
@@ -98,38 +93,38 @@ def actuator_parameters(torque_rate_limit: float | None, torque_lag: float | Non
     """
     rate = math.inf if torque_rate_limit is None else float(torque_rate_limit)
     tau = 0.0 if torque_lag is None else float(torque_lag)
-    decay = math.exp(-dt / tau) if tau > 0.0 else 0.0
-    mean = tau * -math.expm1(-dt / tau) / dt if tau > 0.0 else 0.0
-    return np.array([rate, tau, decay, mean])
-
-
-def new_actuator(torque_rate_limit: float | None, torque_lag: float | None, dt: float) -> np.ndarray:
-    """An actuator vector ``act`` (:data:`ACT_SIZE`) at rest (no torque)."""
-    return np.concatenate([actuator_parameters(torque_rate_limit, torque_lag, dt), [0.0]])
+    act = np.zeros(1, ACTUATOR)
+    a = act[0]
+    a["rate"] = rate
+    a["tau"] = tau
+    a["decay"] = math.exp(-dt / tau) if tau > 0.0 else 0.0
+    a["mean"] = tau * -math.expm1(-dt / tau) / dt if tau > 0.0 else 0.0
+    a["u"] = 0.0
+    return act
 
 
 @njit_inline
 def reset_actuator(act):
-    """Back to rest at an episode's start: the motor has no torque."""
-    act[ACT_U] = 0.0
+    """Back to rest at an episode's start: the motor has no torque (``act``: an actuator's record)."""
+    act.u = 0.0
 
 
 @njit_inline
 def actuate(a, u_max, act, dt):
     """The torque (N·m) the plant receives over the control period for the action ``a``, and
-    the actuator's state ``act[ACT_U]`` advanced to the period's end (module docstring).
+    the actuator's state ``act.u`` advanced to the period's end (module docstring).
 
     :param a: the normalised action (float64; clipped to ``[-1, 1]``).
     :param u_max: the torque of the action 1 (N·m).
-    :param act: the actuator vector (:func:`new_actuator`), advanced in place.
+    :param act: the actuator's record (:data:`fjm_gym.records.ACTUATOR`, :func:`new_actuator`), advanced in place.
     :param dt: control period (s).
     :returns: ``(a_clipped, u)``: the action as applied and the mean torque over the period.
     """
     a, c = torque_of_action(a, u_max)
-    rate, tau = act[ACT_RATE], act[ACT_TAU]
-    u0 = act[ACT_U]
+    rate, tau = act.rate, act.tau
+    u0 = act.u
     if tau == 0.0 and rate == math.inf:  # no dynamics: the torque is the command (today's model)
-        act[ACT_U] = c
+        act.u = c
         return a, c
     d = c - u0
     gap = abs(d) - rate * tau  # how far beyond the lag's linear range (|c − u| ≤ Rτ) the torque is
@@ -137,18 +132,18 @@ def actuate(a, u_max, act, dt):
     if gap > 0.0:  # slewing at ±R first, for t_s = gap/R
         t_s = gap / rate
         if t_s >= dt:  # all period long
-            act[ACT_U] = u0 + s * rate * dt
+            act.u = u0 + s * rate * dt
             return a, u0 + s * rate * (0.5 * dt)
         u_s = u0 + s * gap  # where the slew ends: |c − u_s| = Rτ
         h = dt - t_s
         if tau == 0.0:  # a pure slew limiter reaches the command
-            act[ACT_U] = c
+            act.u = c
             return a, (t_s * 0.5 * (u0 + c) + h * c) / dt
         decay = math.exp(-h / tau)
-        act[ACT_U] = c - (c - u_s) * decay
+        act.u = c - (c - u_s) * decay
         return a, (t_s * 0.5 * (u0 + u_s) + h * c - (c - u_s) * tau * (1.0 - decay)) / dt
     if tau == 0.0:  # within one period's reach of a pure slew limiter with |d| = 0
-        act[ACT_U] = c
+        act.u = c
         return a, c
-    act[ACT_U] = c - d * act[ACT_DECAY]
-    return a, c - d * act[ACT_MEAN]
+    act.u = c - d * act.decay
+    return a, c - d * act.mean

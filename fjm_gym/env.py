@@ -17,12 +17,11 @@ from fjm_gym.dynamics import w2_inertia
 from fjm_gym.params import FJMParams
 from fjm_gym.references import compile_reference, draw_random_reference, is_random_reference, reference_bound
 from fjm_gym.scenarios import FJMConfig, make_config
-from fjm_gym.sensors import observation_size, sensor_constants
+from fjm_gym.sensors import new_sensor, observation_size
 from fjm_gym.references import evaluate_reference
 from fjm_gym.step_kernel import (
-    EP_ACT, EP_BOUND, EP_DIST_SCALE, EP_DT, EP_EFFORT, EP_HEADER, EP_N_DIST, EP_N_REF, EP_N_SUB, EP_NOISE, EP_NOISE_I,
-    EP_NOISE_STD, EP_NOISY, EP_OUT, EP_P, EP_SENSOR, EP_U_MAX, EP_W2_IN, EP_X, NOISE_BLOCK, OUT_D1, OUT_D2,
-    STEP_BAD_ACTION, STEP_DIVERGED, STEP_NEED_NOISE, episode_size, packed_observe, packed_step,
+    NOISE_BLOCK, STEP_BAD_ACTION, STEP_DIVERGED, STEP_NEED_NOISE, episode_buffer_size, new_episode, packed_observe,
+    packed_step,
 )
 
 __all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array"]
@@ -252,37 +251,38 @@ class FJMEnv(gym.Env):
         self.true_params: FJMParams = cfg.params
 
         self._bound = np.array(cfg.state_bound, dtype=np.float64)
-        # What is measured (fjm_gym.sensors): all four states, or the two encoder angles.
-        self._sensor = sensor_constants(cfg.measure, cfg.link_encoder_counts, cfg.motor_encoder_counts)
         self._obs_size = observation_size(cfg.measure)
         measured = self._bound if cfg.measure == "full" else self._bound[[0, 2]]
         high = np.concatenate([measured, REFERENCE_BOUND])
         self.observation_space = spaces.Box(-high, high, dtype=np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
-        # Everything the compiled step reads or advances, in one vector (step_kernel.EP_*): one
-        # array argument instead of a dozen is what makes a step cheap. The tables are added by
-        # _configure_episode, which also reallocates it if their sizes change. No attribute holds
-        # a view into it: a copy (deepcopy, pickle) copies every array on its own, and a view would
-        # then belong to another array than the one the copy's kernel advances.
-        self._ep = np.zeros(episode_size(0, 0, cfg.substeps))
-        self._ep[EP_DT] = cfg.dt
-        self._ep[EP_N_SUB] = cfg.substeps
-        self._ep[EP_U_MAX] = cfg.u_max
-        self._ep[EP_EFFORT] = cfg.effort_weight
-        self._ep[EP_BOUND] = self._bound
-        self._ep[EP_NOISE_STD] = cfg.noise_std
-        self._ep[EP_SENSOR] = self._sensor
+        # Everything the compiled step reads or advances, in two arrays: one array argument
+        # instead of a dozen is what makes a step cheap. The header ``_h`` (records.EPISODE) holds
+        # what has a fixed size, the float64 buffer ``_buf`` the noise block and the tables
+        # (step_kernel.episode_tables), added by _configure_episode, which also reallocates the
+        # buffer if their sizes change. No attribute holds a view into them: a copy (deepcopy,
+        # pickle) copies every array on its own, and a view would then belong to another array
+        # than the one the copy's kernel advances.
+        self._h = new_episode()
+        self._buf = np.zeros(episode_buffer_size(0, 0, cfg.substeps))
+        plant = self._h["plant"]
+        plant["dt"] = cfg.dt
+        plant["n_sub"] = cfg.substeps
+        plant["u_max"] = cfg.u_max
+        plant["effort_weight"] = cfg.effort_weight
+        plant["bound"] = self._bound
+        # What is measured (fjm_gym.sensors): all four states, or the two encoder angles.
+        self._h["sensor"] = new_sensor(cfg.measure, cfg.link_encoder_counts, cfg.motor_encoder_counts, cfg.noise_std)
         # The actuator (fjm_gym.actuator: torque slew limit, lag) at rest; each reset starts from it.
         self._actuator_at_rest = new_actuator(cfg.torque_rate_limit, cfg.torque_lag, cfg.dt)
-        self._ep[EP_ACT] = self._actuator_at_rest
+        self._h["act"] = self._actuator_at_rest
         self._noise_std = np.array(cfg.noise_std, dtype=np.float64)
         self._noisy = bool(np.any(self._noise_std > 0))
-        self._ep[EP_NOISY] = float(self._noisy)
-        self._ep[EP_NOISE_I] = _NOISE_BLOCK
+        self._h["noise_i"] = _NOISE_BLOCK
         self._x0 = np.array(cfg.x0, dtype=np.float64)
         self._x0_spread = np.array(cfg.x0_spread, dtype=np.float64)
-        self._ep[EP_X] = cfg.x0
+        self._h["x"] = cfg.x0
         self._k = 0
         self._action = np.zeros(1)  # holds a validated action that is not a float32/float64 (1,) array
         self._renderer = None
@@ -309,8 +309,8 @@ class FJMEnv(gym.Env):
             self.true_params = params
             self._p = params.as_array()
             self._w2_in = w2_inertia(cfg.d2_reading, self._p)
-            self._ep[EP_P] = self._p
-            self._ep[EP_W2_IN] = self._w2_in
+            self._h["plant"]["p"] = self._p
+            self._h["plant"]["w2_in"] = self._w2_in
 
         dist = cfg.disturbance
         random_dist, random_ref = is_random_disturbance(dist), is_random_reference(cfg.reference)
@@ -319,7 +319,7 @@ class FJMEnv(gym.Env):
                 dist = draw_random_disturbance(dist, rng if rng is not None else np.random.default_rng(0))
             self.disturbance_spec = dist
             self._dist_terms, self._dist_scale = compile_disturbance(dist)
-            self._ep[EP_DIST_SCALE] = self._dist_scale
+            self._h["plant"]["dist_scale"] = self._dist_scale
 
         ref = cfg.reference
         if rng is None or random_ref:
@@ -337,19 +337,20 @@ class FJMEnv(gym.Env):
             self._pack_tables()
 
     def _pack_tables(self) -> None:
-        """Store the disturbance and reference tables in ``ep`` (reallocated if their sizes changed)."""
+        """Store the disturbance and reference tables in the buffer (reallocated if their sizes
+        changed, keeping the noise block)."""
         n_dist, n_ref = self._dist_terms.shape[0], self._ref_terms.shape[0]
-        size = episode_size(n_dist, n_ref, self.config.substeps)
-        if self._ep.shape[0] != size:
-            ep = np.zeros(size)
-            ep[:EP_HEADER] = self._ep[:EP_HEADER]
-            self._ep = ep
-        ep = self._ep
-        ep[EP_N_DIST] = n_dist
-        ep[EP_N_REF] = n_ref
-        start = EP_NOISE.stop
-        ep[start:start + 5 * n_dist] = self._dist_terms.ravel()
-        ep[start + 5 * n_dist:start + 5 * n_dist + 4 * n_ref] = self._ref_terms.ravel()
+        size = episode_buffer_size(n_dist, n_ref, self.config.substeps)
+        start = 4 * _NOISE_BLOCK
+        if self._buf.shape[0] != size:
+            buf = np.zeros(size)
+            buf[:start] = self._buf[:start]
+            self._buf = buf
+        buf = self._buf
+        self._h["n_dist"] = n_dist
+        self._h["n_ref"] = n_ref
+        buf[start:start + 5 * n_dist] = self._dist_terms.ravel()
+        buf[start + 5 * n_dist:start + 5 * n_dist + 4 * n_ref] = self._ref_terms.ravel()
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if options is not None and not isinstance(options, Mapping):
@@ -371,17 +372,17 @@ class FJMEnv(gym.Env):
         x0 = x0 + rng.uniform(-1.0, 1.0, size=4) * spread
         if np.any(np.abs(x0) >= self._bound):
             raise ValueError(f"initial state {x0.tolist()} lies outside state_bound {self._bound.tolist()}")
-        self._ep[EP_X] = x0
-        self._ep[EP_ACT] = self._actuator_at_rest
+        self._h["x"] = x0
+        self._h["act"] = self._actuator_at_rest
         self._k = 0
         if self._noisy:
             self._new_noise_block()
         obs = np.empty(self._obs_size)
-        packed_observe(self._ep, 0, obs)
-        out = self._ep[EP_OUT]
+        packed_observe(self._h, self._buf, 0, obs)
+        out = self._h[0]["out"]
         info = {
-            "time": 0.0, "state": out[0:4].copy(), "reference": out[4:9].copy(), "torque": 0.0,
-            "d1": float(out[OUT_D1]), "d2": float(out[OUT_D2]), "diverged": False, "params": self.true_params,
+            "time": 0.0, "state": out["x"].copy(), "reference": out["ref"].copy(), "torque": 0.0,
+            "d1": float(out["d1"]), "d2": float(out["d2"]), "diverged": False, "params": self.true_params,
         }
         if self.render_mode == "human":
             self.render()
@@ -389,8 +390,8 @@ class FJMEnv(gym.Env):
 
     # -- stepping ------------------------------------------------------------------------------
     def _new_noise_block(self) -> None:
-        self._ep[EP_NOISE] = self.np_random.standard_normal((_NOISE_BLOCK, 4)).ravel()  # row by row
-        self._ep[EP_NOISE_I] = 0
+        self._buf[:4 * _NOISE_BLOCK] = self.np_random.standard_normal((_NOISE_BLOCK, 4)).ravel()  # row by row
+        self._h["noise_i"] = 0
 
     def step(self, action):
         # Fast path: a float32/float64 array of shape (1,) (what agents and action_space.sample()
@@ -403,13 +404,13 @@ class FJMEnv(gym.Env):
         obs = np.empty(self._obs_size)
         state = np.empty(4)
         ref = np.empty(5)
-        status, k, time, reward, torque, d1, d2 = packed_step(self._ep, self._k, act, obs, state, ref)
+        status, k, time, reward, torque, d1, d2 = packed_step(self._h, self._buf, self._k, act, obs, state, ref)
         while status >= STEP_NEED_NOISE:
             if status == STEP_BAD_ACTION:
                 action_to_float(action)  # raises the error that names the problem
                 raise ValueError(f"action must be finite, in [-1, 1]; got {action!r}")
             self._new_noise_block()
-            status, k, time, reward, torque, d1, d2 = packed_step(self._ep, self._k, act, obs, state, ref)
+            status, k, time, reward, torque, d1, d2 = packed_step(self._h, self._buf, self._k, act, obs, state, ref)
         self._k = k
         if self.render_mode == "human":
             self.render()
@@ -423,15 +424,20 @@ class FJMEnv(gym.Env):
         """The arrays and constants the compiled kernels need for the current episode.
 
         :func:`fjm_agents.closed_loop.simulate` and the vector env run the same kernels as
-        :meth:`step` with these, so their trajectories equal the env's.
+        :meth:`step` with these, so their trajectories equal the env's. ``"plant"``, ``"sensor"``
+        and ``"act"`` are record arrays of length 1 (:data:`fjm_gym.records.PLANT`,
+        :data:`~fjm_gym.records.SENSOR`, :data:`~fjm_gym.records.ACTUATOR`), copies of the env's;
+        the other entries are the plant's constants one by one (``p``, ``w2_in``, ... equal
+        ``plant``'s fields), the state ``x`` (a copy), the tables and the step index.
         """
         cfg = self.config
+        h = self._h
         return {
-            "x": self._ep[EP_X].copy(), "p": self._p, "w2_in": self._w2_in, "dist_terms": self._dist_terms,
+            "x": h["x"][0].copy(), "p": self._p, "w2_in": self._w2_in, "dist_terms": self._dist_terms,
             "dist_scale": self._dist_scale, "ref_terms": self._ref_terms, "bound": self._bound, "dt": self.dt,
             "substeps": cfg.substeps, "effort_weight": cfg.effort_weight, "u_max": self.u_max,
-            "noise_std": self._noise_std.copy(), "sensor": self._sensor.copy(), "act": self._ep[EP_ACT].copy(),
-            "step": self._k,
+            "noise_std": self._noise_std.copy(), "plant": h["plant"].copy(), "sensor": h["sensor"].copy(),
+            "act": h["act"].copy(), "step": self._k,
         }
 
     def draw_noise(self, n: int) -> np.ndarray:
@@ -446,10 +452,10 @@ class FJMEnv(gym.Env):
         if not self._noisy:
             return np.zeros((n, 4))
         if self._noise_tail is None:
-            if self._k != 0 or self._ep[EP_NOISE_I] != 1:
+            if self._k != 0 or self._h[0]["noise_i"] != 1:
                 raise RuntimeError("the first draw_noise() of an episode must come right after reset()")
-            self._noise_tail = self._ep[EP_NOISE].reshape(_NOISE_BLOCK, 4).copy()
-            self._ep[EP_NOISE_I] = _NOISE_BLOCK  # the env's own stream has been handed out
+            self._noise_tail = self._buf[:4 * _NOISE_BLOCK].reshape(_NOISE_BLOCK, 4).copy()
+            self._h["noise_i"] = _NOISE_BLOCK  # the env's own stream has been handed out
         blocks = [self._noise_tail]
         have = blocks[0].shape[0]
         while have < n:  # whole blocks, in the order step() would draw them
@@ -468,11 +474,11 @@ class FJMEnv(gym.Env):
     @property
     def state(self) -> np.ndarray:
         """A copy of the true state ``[q, q̇, θ, θ̇]``."""
-        return self._ep[EP_X].copy()
+        return self._h["x"][0].copy()
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self):
-        return self.render_state(self._ep[EP_X], self._k)
+        return self.render_state(self._h["x"][0], self._k)
 
     def render_state(self, x: np.ndarray, k: int):
         """Draw the true state ``x`` at control step ``k`` of this episode (for
@@ -510,5 +516,5 @@ class FJMEnv(gym.Env):
 
     def __copy__(self) -> FJMEnv:
         """An independent env in the same state, as :func:`copy.deepcopy` makes: a shallow copy
-        would share the episode vector ``step`` advances, and two envs would drive one plant."""
+        would share the episode arrays ``step`` advances, and two envs would drive one plant."""
         return copy.deepcopy(self)

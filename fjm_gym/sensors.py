@@ -27,18 +27,15 @@ from typing import Any
 import numpy as np
 
 from fjm_gym._jit import njit_inline
+from fjm_gym.records import SENSOR
 
 __all__ = [
-    "MEASURES", "SENSOR_SIZE", "encoder_step", "sensor_constants", "measurement_variance", "observation_size",
+    "MEASURES", "encoder_step", "new_sensor", "measurement_variance", "observation_size",
     "quantise", "measure_state", "observation_of",
 ]
 
 #: Values of ``FJMConfig.measure``.
 MEASURES = ("full", "encoders")
-#: Layout of the sensor constants (:func:`sensor_constants`): encoders (1.0) or full state (0.0),
-#: then the link and motor quantisation steps Δ (rad; 0.0: not quantised).
-SENSOR_ENCODERS, SENSOR_STEP_Q, SENSOR_STEP_THETA = 0, 1, 2
-SENSOR_SIZE = 3
 #: Observation sizes: ``[q, q̇, θ, θ̇, y_d … y_d⁽⁴⁾]`` and ``[q, θ, y_d … y_d⁽⁴⁾]``.
 _OBS_SIZES = {"full": 9, "encoders": 7}
 
@@ -69,18 +66,27 @@ def encoder_step(counts: int | None) -> float:
     return 0.0 if counts is None else 2.0 * math.pi / counts
 
 
-def sensor_constants(measure: str, link_encoder_counts: int | None, motor_encoder_counts: int | None) -> np.ndarray:
-    """The sensor constants (:data:`SENSOR_SIZE`) that :func:`measure_state` reads.
+def new_sensor(measure: str, link_encoder_counts: int | None, motor_encoder_counts: int | None,
+               noise_std: Any) -> np.ndarray:
+    """The measurement model's constants, a :data:`fjm_gym.records.SENSOR` array of length 1
+    (:func:`measure_state` reads its record).
 
     :param measure: ``"full"`` or ``"encoders"``.
     :param link_encoder_counts: counts per revolution of the link encoder (None: not quantised).
     :param motor_encoder_counts: counts per revolution of the motor encoder (None: not quantised).
+    :param noise_std: standard deviation of the noise per state (4 numbers >= 0: rad, rad/s).
     """
-    c = np.zeros(SENSOR_SIZE)
-    c[SENSOR_ENCODERS] = 1.0 if check_measure(measure) == "encoders" else 0.0
-    c[SENSOR_STEP_Q] = encoder_step(check_counts("link_encoder_counts", link_encoder_counts))
-    c[SENSOR_STEP_THETA] = encoder_step(check_counts("motor_encoder_counts", motor_encoder_counts))
-    return c
+    std = np.array(noise_std, dtype=np.float64)
+    if std.shape != (4,) or not np.all(np.isfinite(std)) or np.any(std < 0):
+        raise ValueError(f"noise_std must be 4 finite numbers >= 0, got {noise_std!r}")
+    sensor = np.zeros(1, SENSOR)
+    s = sensor[0]
+    s["encoders"] = check_measure(measure) == "encoders"
+    s["step_q"] = encoder_step(check_counts("link_encoder_counts", link_encoder_counts))
+    s["step_theta"] = encoder_step(check_counts("motor_encoder_counts", motor_encoder_counts))
+    s["noise_std"] = std
+    s["noisy"] = bool(np.any(std > 0))
+    return sensor
 
 
 def measurement_variance(counts: int | None, noise_std: float) -> float:
@@ -110,22 +116,23 @@ def quantise(angle, step):
 
 
 @njit_inline
-def measure_state(x, noise, i, noisy, noise_std, bound, sensor, meas):
-    """Write the measured ``[q, q̇, θ, θ̇]`` into ``meas[0:4]`` (with encoders, NaN for q̇ and θ̇).
+def measure_state(sensor, bound, x, noise, i, meas_x):
+    """Write the measured ``[q, q̇, θ, θ̇]`` into ``meas_x`` (with encoders, NaN for q̇ and θ̇).
 
-    :param x: the true state (its first four entries are read).
-    :param noise: standard-normal noise rows ``(n, 4)``; row ``i`` is used when ``noisy``.
-    :param i: the row of ``noise`` of this measurement.
-    :param noisy: False: ``meas`` is the true state exactly (``noise`` is not read).
-    :param noise_std: standard deviation per state (rad, rad/s).
+    :param sensor: the sensor's record (:data:`fjm_gym.records.SENSOR`, :func:`new_sensor`);
+        without ``sensor.noisy`` the reading is the true state exactly (``noise`` is not read).
     :param bound: the observation bounds; the measurement is clipped to ``±bound``.
-    :param sensor: the sensor constants (:func:`sensor_constants`).
-    :param meas: output (at least 4 entries; the others are left as they are).
+    :param x: the true state ``[q, q̇, θ, θ̇]``.
+    :param noise: standard-normal noise rows ``(n, 4)``; row ``i`` is used when ``sensor.noisy``.
+    :param i: the row of ``noise`` of this measurement.
+    :param meas_x: output, 4 entries.
     """
+    noisy = sensor.noisy
+    noise_std = sensor.noise_std
     for j in range(4):
         m = x[j] + noise[i, j] * noise_std[j] if noisy else x[j]
         if j == 0 or j == 2:
-            step = sensor[SENSOR_STEP_Q] if j == 0 else sensor[SENSOR_STEP_THETA]
+            step = sensor.step_q if j == 0 else sensor.step_theta
             if step != 0.0:
                 m = quantise(m, step)
         # (the true state is within the bounds, so a noise-free, unquantised reading is x exactly)
@@ -133,28 +140,30 @@ def measure_state(x, noise, i, noisy, noise_std, bound, sensor, meas):
             m = bound[j]
         elif m < -bound[j]:
             m = -bound[j]
-        meas[j] = m
-    if sensor[SENSOR_ENCODERS] != 0.0:
-        meas[1] = math.nan
-        meas[3] = math.nan
+        meas_x[j] = m
+    if sensor.encoders:
+        meas_x[1] = math.nan
+        meas_x[3] = math.nan
 
 
 @njit_inline
-def observation_of(meas, ref, sensor, obs):
-    """Write FJM-v0's observation: ``[meas(4), ref(5)]`` (full state) or ``[q, θ, ref(5)]`` (encoders).
+def observation_of(sensor, meas, obs):
+    """Write FJM-v0's observation: ``[meas.x, meas.ref]`` (full state) or ``[q, θ, meas.ref]`` (encoders).
 
-    :param meas: the measurement from :func:`measure_state`.
-    :param ref: ``[y_d … y_d⁽⁴⁾]``.
-    :param sensor: the sensor constants.
+    :param sensor: the sensor's record.
+    :param meas: the measurement (:data:`fjm_gym.records.MEASUREMENT`: :func:`measure_state`'s
+        ``meas.x`` and the reference ``meas.ref``).
     :param obs: output, 9 or 7 entries.
     """
-    if sensor[SENSOR_ENCODERS] != 0.0:
-        obs[0] = meas[0]
-        obs[1] = meas[2]
+    mx = meas.x
+    ref = meas.ref
+    if sensor.encoders:
+        obs[0] = mx[0]
+        obs[1] = mx[2]
         for j in range(5):
             obs[2 + j] = ref[j]
     else:
         for j in range(4):
-            obs[j] = meas[j]
+            obs[j] = mx[j]
         for j in range(5):
             obs[4 + j] = ref[j]

@@ -16,7 +16,7 @@ from numba import prange
 
 from fjm_gym import EPISODE_STEPS
 from fjm_gym._jit import njit, njit_inline, njit_parallel
-from fjm_gym._views import borrow, borrow_block, borrow_row
+from fjm_gym._views import borrow_block, borrow_row
 from fjm_gym.actuator import reset_actuator
 from fjm_gym.disturbances import disturbance_state_part, is_random_disturbance
 from fjm_gym.dynamics import (
@@ -25,8 +25,9 @@ from fjm_gym.dynamics import (
 from fjm_gym.env import FJMEnv, actions_to_array
 from fjm_gym.params import FJMParams
 from fjm_gym.references import is_random_reference
+from fjm_gym.records import MEASUREMENT, TRUE_VALUES
 from fjm_gym.scenarios import FJMConfig
-from fjm_gym.step_kernel import NOISE_BLOCK, OUT_D1, OUT_D2, OUT_REWARD, OUT_SIZE, fjm_step, observation, observe
+from fjm_gym.step_kernel import NOISE_BLOCK, fjm_step, observation, observe
 
 __all__ = ["FJMVectorEnv", "MAX_NUM_ENVS", "check_vector_arguments", "copy_seeds", "reset_mask",
            "serial_and_parallel"]
@@ -44,9 +45,7 @@ _MAX_SHARED_BYTES = 128 * 2**20
 DRAW_AHEAD = 256
 
 
-# Layout of the per-copy parameter rows and of the shared constants of the kernels.
-PAR_P = slice(0, 6)  # [M, g, L, K, I, J] of the copy's true plant
-PAR_W2_IN, PAR_SCALE, PAR_SIZE = 6, 7, 8
+# Layout of the shared constants of the kernels.
 (C_DT, C_U_MAX, C_EFFORT, C_MAX_STEPS, C_NOISY, C_N_SUB, C_N_SHARED, C_DRAWS, C_RATIO, C_RATIO_LO, C_RATIO_HI,
  C_SPREAD, C_W2_J, C_SIZE) = range(14)
 # Columns of the per-copy info block the kernels write.
@@ -56,21 +55,26 @@ _INFO_KEYS = ("time", "state", "reference", "torque", "d1", "d2", "diverged")
 
 
 @njit_inline
-def _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws, draw_i, noise,
-                noise_i, b_cache, bound, noise_std, sensor, meas, consts, obs, rew, info, terminated, truncated):
+def _reset_copy(i, x, act, out, k, elapsed, plant, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws, draw_i, noise,
+                noise_i, b_cache, sensor, meas, consts, obs, rew, info, terminated, truncated):
     """Reset copy ``i`` as ``FJMEnv.reset`` does, and write its reset observation and info.
+
+    ``plant``, ``act``, ``out``, ``meas``: one record per copy (:mod:`fjm_gym.records`);
+    ``sensor``: the sensor's record, one for all copies.
 
     With ``consts[C_DRAWS]`` set, the copy's randomisation is drawn here from its row of
     ``draws`` (uniform numbers in [0, 1) of its RNG, in stream order, from ``draw_i[i]`` on),
     by NumPy's formulas (``Generator.uniform(lo, hi)`` is ``lo + (hi − lo)·u``) in FJMEnv's
     order: the load-mass ratio, the five parameter factors, the four of ``x(0)``. Otherwise the
-    caller has loaded the episode (``x``, ``par``, the tables) from an ``FJMEnv`` reset. Row 0 of
+    caller has loaded the episode (``x``, ``plant``, the tables) from an ``FJMEnv`` reset. Row 0 of
     the noise block is the reset observation's, as in ``FJMEnv.reset``.
 
     Returns False if ``x(0)`` lies outside the bounds (the copy is then not usable: the caller
     raises ``ValueError``, as ``FJMEnv.reset`` does).
     """
-    p = borrow_row(par, i)
+    pl = plant[i]
+    p = pl.p
+    bound = pl.bound
     xi = borrow_row(x, i)
     if consts[C_DRAWS] != 0.0:
         d = borrow_row(draws, i)
@@ -90,7 +94,7 @@ def _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_re
             for m in range(1, 5):
                 p[m + 1] = p[m + 1] * (lo + (hi - lo) * d[j + m])
             j += 5
-        par[i, PAR_W2_IN] = p[P_J] if consts[C_W2_J] != 0.0 else p[P_I]
+        pl.w2_in = p[P_J] if consts[C_W2_J] != 0.0 else p[P_I]
         x_new = np.empty(4)
         for m in range(4):
             x_new[m] = x0[i, m] + (-1.0 + 2.0 * d[j + m]) * x0_spread[i, m]
@@ -100,56 +104,63 @@ def _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_re
                 return False
         for m in range(4):
             xi[m] = x_new[m]
-    reset_actuator(borrow_row(act, i))  # the motor starts without torque
+    reset_actuator(act[i])  # the motor starts without torque
     k[i] = 0
     elapsed[i] = 0
     dist_i = borrow_block(dist, i, n_dist[i])
     ref_i = borrow_block(ref, i, n_ref[i])
-    oi = borrow_row(out, i)
-    scale = par[i, PAR_SCALE]
-    observe(0.0, xi, p, par[i, PAR_W2_IN], dist_i, scale, ref_i, oi)
-    b1, b2 = disturbance_state_part(xi[1], xi[3], dist_i, scale)
+    oi = out[i]
+    observe(pl, 0.0, xi, dist_i, ref_i, oi)
+    b1, b2 = disturbance_state_part(xi[1], xi[3], dist_i, pl.dist_scale)
     b_cache[i, 0] = b1  # the first step's first RK4 stage is at this state
     b_cache[i, 1] = b2
-    noisy = consts[C_NOISY] != 0.0
-    observation(oi, borrow_block(noise, i, noise.shape[1]), 0, noisy, noise_std, bound, sensor, borrow_row(meas, i),
-                borrow_row(obs, i))
-    noise_i[i] = 1 if noisy else 0
+    observation(sensor, bound, oi, borrow_block(noise, i, noise.shape[1]), 0, meas[i], borrow_row(obs, i))
+    noise_i[i] = 1 if consts[C_NOISY] != 0.0 else 0
     rew[i] = 0.0
-    for m in range(9):
-        info[i, m] = oi[m]  # state and reference (I_STATE, I_REFERENCE)
+    _copy_info(i, oi, info)
     info[i, I_TIME] = 0.0
     info[i, I_TORQUE] = 0.0
-    info[i, I_D1] = oi[OUT_D1]
-    info[i, I_D2] = oi[OUT_D2]
     terminated[i] = False
     truncated[i] = False
     return True
 
 
+@njit_inline
+def _copy_info(i, oi, info):
+    """Copy ``i``'s true state, reference, ``d1`` and ``d2`` from its true values ``oi`` into its info row."""
+    ox, oref = oi.x, oi.ref
+    for m in range(4):
+        info[i, m] = ox[m]  # I_STATE
+    for m in range(5):
+        info[i, 4 + m] = oref[m]  # I_REFERENCE
+    info[i, I_D1] = oi.d1
+    info[i, I_D2] = oi.d2
+
+
 @njit
-def _reset_copies(mask, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws, draw_i,
-                  noise, noise_i, b_cache, bound, noise_std, sensor, meas, consts, obs, rew, info, terminated,
-                  truncated):
+def _reset_copies(mask, x, act, out, k, elapsed, plant, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws, draw_i,
+                  noise, noise_i, b_cache, sensor, meas, consts, obs, rew, info, terminated, truncated):
     """:func:`_reset_copy` of every copy ``i`` with ``mask[i]``; returns the first whose ``x(0)``
-    lies outside the bounds, or −1."""
+    lies outside the bounds, or −1 (``sensor``: the sensor's record array, length 1)."""
+    sensor = sensor[0]
     for i in range(mask.shape[0]):
-        if mask[i] and not _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread,
-                                       draws, draw_i, noise, noise_i, b_cache, bound, noise_std, sensor, meas,
+        if mask[i] and not _reset_copy(i, x, act, out, k, elapsed, plant, base_p, dist, n_dist, ref, n_ref, x0, x0_spread,
+                                       draws, draw_i, noise, noise_i, b_cache, sensor, meas,
                                        consts, obs, rew, info, terminated, truncated):
             return i
     return -1
 
 
-def _step_copies(actions, skip, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws,
-                 draw_i, noise, noise_i, b_cache, shared, scratch, bound, noise_std, sensor, meas, consts, obs, rew,
+def _step_copies(actions, skip, x, act, out, k, elapsed, plant, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws,
+                 draw_i, noise, noise_i, b_cache, shared, scratch, sensor, meas, consts, obs, rew,
                  info, terminated, truncated):
     """One FJM-v0 step of every copy ``i`` with ``skip[i]`` False: FJM-v0's one step
     (:func:`fjm_gym.step_kernel.fjm_step`) with the time-only terms read from ``shared`` when the
     copies share them; the copies with ``skip[i]`` (their episode ended at the last step:
     Gymnasium's next-step autoreset) are reset by :func:`_reset_copy`.
 
-    The copies' rows are borrowed views (:mod:`fjm_gym._views`): numba counts references to
+    The copies' rows are borrowed views (:mod:`fjm_gym._views`) or records (:mod:`fjm_gym.records`,
+    ``plant``, ``act``, ``out``, ``meas``; ``sensor`` one for all): numba counts references to
     array arguments and slices with atomic operations, and two dozen of them per copy cost more
     than the copy's RK4 step. Compiled twice below, for one core (``prange`` is then ``range``)
     and for all cores.
@@ -160,15 +171,15 @@ def _step_copies(actions, skip, x, act, out, k, elapsed, par, base_p, dist, n_di
     for i in range(x.shape[0]):
         if not skip[i] and not math.isfinite(actions[i]):
             return i, 0
-    bound_b, noise_std_b, sensor_b = borrow(bound), borrow(noise_std), borrow(sensor)
-    dt, u_max, effort = consts[C_DT], consts[C_U_MAX], consts[C_EFFORT]
+    dt = consts[C_DT]
     n_sub = int(consts[C_N_SUB])
     noisy = consts[C_NOISY] != 0.0
     n_bad = 0
     for i in prange(x.shape[0]):
+        sensor_r = sensor[0]  # taken in the loop: a record made outside cannot enter a parallel loop's body
         if skip[i]:
-            if not _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws,
-                               draw_i, noise, noise_i, b_cache, bound_b, noise_std_b, sensor_b, meas, consts, obs,
+            if not _reset_copy(i, x, act, out, k, elapsed, plant, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws,
+                               draw_i, noise, noise_i, b_cache, sensor_r, meas, consts, obs,
                                rew, info, terminated, truncated):
                 n_bad += 1
             continue
@@ -180,12 +191,10 @@ def _step_copies(actions, skip, x, act, out, k, elapsed, par, base_p, dist, n_di
         else:
             row = borrow_row(scratch, i)
             step_time_terms(ki, dt, n_sub, dist_i, ref_i, row)
-        oi = borrow_row(out, i)
-        diverged, u, b1, b2 = fjm_step(borrow_row(x, i), actions[i], u_max, borrow_row(act, i), dt, n_sub,
-                                       borrow_row(par, i), par[i, PAR_W2_IN], dist_i, par[i, PAR_SCALE], row,
-                                       b_cache[i, 0], b_cache[i, 1], bound_b, effort,
-                                       borrow_block(noise, i, noise.shape[1]), noise_i[i], noisy, noise_std_b, sensor_b,
-                                       oi, borrow_row(meas, i), borrow_row(obs, i))
+        oi = out[i]
+        diverged, u, b1, b2 = fjm_step(plant[i], sensor_r, borrow_row(x, i), actions[i], act[i], dist_i, row,
+                                       b_cache[i, 0], b_cache[i, 1], borrow_block(noise, i, noise.shape[1]), noise_i[i],
+                                       oi, meas[i], borrow_row(obs, i))
         b_cache[i, 0] = b1  # the next step's first RK4 stage is at the new state
         b_cache[i, 1] = b2
         if not diverged:
@@ -193,13 +202,10 @@ def _step_copies(actions, skip, x, act, out, k, elapsed, par, base_p, dist, n_di
         if noisy:
             noise_i[i] += 1
         elapsed[i] += 1
-        rew[i] = oi[OUT_REWARD]
-        for m in range(9):
-            info[i, m] = oi[m]  # state and reference (I_STATE, I_REFERENCE)
+        rew[i] = oi.reward
+        _copy_info(i, oi, info)
         info[i, I_TIME] = k[i] * dt
         info[i, I_TORQUE] = u
-        info[i, I_D1] = oi[OUT_D1]
-        info[i, I_D2] = oi[OUT_D2]
         terminated[i] = diverged
         truncated[i] = consts[C_MAX_STEPS] >= 0.0 and elapsed[i] >= consts[C_MAX_STEPS]
     return -1, n_bad
@@ -395,15 +401,12 @@ class FJMVectorEnv(VectorEnv):
 
         # The copies' episodes, one row each, advanced in place by the kernels.
         self._x = np.zeros((n, 4))
-        self._act = np.tile(ki["act"], (n, 1))  # each copy's actuator (fjm_gym.actuator), reset with the copy
-        self._out = np.zeros((n, OUT_SIZE))  # the env's observation buffer (state, reference, d1, d2, e1, reward)
+        self._act = np.repeat(ki["act"], n)  # each copy's actuator (fjm_gym.actuator), reset with the copy
+        self._out = np.zeros(n, TRUE_VALUES)  # each copy's true values (state, reference, d1, d2, e1, reward)
         self._k = np.zeros(n, dtype=np.int64)  # step index of the current state
         self._elapsed = np.zeros(n, dtype=np.int64)  # steps since the reset, as TimeLimit counts them
         self._base_p = cfg.params.as_array()  # the true plant before the randomisation
-        self._par = np.zeros((n, PAR_SIZE))
-        self._par[:, PAR_P] = ki["p"]
-        self._par[:, PAR_W2_IN] = ki["w2_in"]
-        self._par[:, PAR_SCALE] = ki["dist_scale"]
+        self._plant = np.repeat(ki["plant"], n)  # each copy's plant (fjm_gym.records.PLANT)
         self._dist = np.zeros((n, max(1, ki["dist_terms"].shape[0]), 5))
         self._dist[:, :ki["dist_terms"].shape[0]] = ki["dist_terms"]
         self._n_dist = np.full(n, ki["dist_terms"].shape[0], dtype=np.int64)
@@ -418,10 +421,10 @@ class FJMVectorEnv(VectorEnv):
         self._noise = np.zeros((n, NOISE_BLOCK, 4) if self._noisy else (n, 1, 4))
         self._noise_i = np.zeros(n, dtype=np.int64)
         self._b_cache = np.zeros((n, 2))  # state parts of (w1, w2) at the current state
-        self._meas = np.zeros((n, 9))  # scratch of the measurement behind each observation
+        self._meas = np.zeros(n, MEASUREMENT)  # scratch of the measurement behind each observation
         self._scratch = np.zeros((n, width))
         self._autoreset = np.zeros(n, dtype=bool)
-        self._params = [cfg.params] * n  # FJMParams of each copy's episode; None: make it from its row of _par
+        self._params = [cfg.params] * n  # FJMParams of each copy's episode; None: make it from its plant record
         self._obs = np.zeros((n, self._obs_size))
         self._all = np.ones(n, dtype=bool)
         self._all.flags.writeable = False
@@ -455,9 +458,7 @@ class FJMVectorEnv(VectorEnv):
         self._ref[i, :ref.shape[0]] = ref
         self._n_ref[i] = ref.shape[0]
         self._x[i] = ki["x"]
-        self._par[i, PAR_P] = ki["p"]
-        self._par[i, PAR_W2_IN] = ki["w2_in"]
-        self._par[i, PAR_SCALE] = ki["dist_scale"]
+        self._plant[i] = ki["plant"][0]
         if self._noisy:
             self._noise[i] = env.draw_noise(NOISE_BLOCK)  # row 0 is the reset observation's
         self._params[i] = info["params"]
@@ -500,7 +501,7 @@ class FJMVectorEnv(VectorEnv):
 
     def _copy_params(self, i: int) -> FJMParams:
         if self._params[i] is None:
-            self._params[i] = FJMParams(*self._par[i, PAR_P].tolist())
+            self._params[i] = FJMParams(*self._plant[i]["p"].tolist())
         return self._params[i]
 
     def _infos(self, info: np.ndarray, diverged: np.ndarray, mask: np.ndarray, reset: np.ndarray | None) -> dict:
@@ -546,10 +547,10 @@ class FJMVectorEnv(VectorEnv):
         n = self.num_envs
         obs = self._obs.copy()  # copies not reset keep their last observation
         info = np.zeros((n, I_SIZE))
-        bad = _reset_copies(mask, self._x, self._act, self._out, self._k, self._elapsed, self._par, self._base_p, self._dist,
-                            self._n_dist, self._ref, self._n_ref, self._x0, self._x0_spread, self._draws,
-                            self._draw_i, self._noise, self._noise_i, self._b_cache, self._bound, self._noise_std,
-                            self._sensor, self._meas, self._consts, obs, np.zeros(n), info, np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
+        bad = _reset_copies(mask, self._x, self._act, self._out, self._k, self._elapsed, self._plant, self._base_p,
+                            self._dist, self._n_dist, self._ref, self._n_ref, self._x0, self._x0_spread, self._draws,
+                            self._draw_i, self._noise, self._noise_i, self._b_cache, self._sensor, self._meas,
+                            self._consts, obs, np.zeros(n), info, np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
         self._x0[copies] = self.config.x0  # the options hold for this reset only
         self._x0_spread[copies] = self.config.x0_spread
         if bad >= 0:
@@ -580,11 +581,10 @@ class FJMVectorEnv(VectorEnv):
         terminated = np.empty(n, dtype=bool)
         truncated = np.empty(n, dtype=bool)
         bad, n_bad = (_step_parallel if self._parallel else _step_serial)(
-            a, skip, self._x, self._act, self._out, self._k, self._elapsed, self._par, self._base_p, self._dist, self._n_dist,
-            self._ref, self._n_ref, self._x0, self._x0_spread, self._draws, self._draw_i, self._noise, self._noise_i,
-            self._b_cache, self._shared, self._scratch, self._bound, self._noise_std, self._sensor, self._meas,
-            self._consts, obs, rew, info,
-            terminated, truncated)
+            a, skip, self._x, self._act, self._out, self._k, self._elapsed, self._plant, self._base_p, self._dist,
+            self._n_dist, self._ref, self._n_ref, self._x0, self._x0_spread, self._draws, self._draw_i, self._noise,
+            self._noise_i, self._b_cache, self._shared, self._scratch, self._sensor, self._meas, self._consts, obs, rew,
+            info, terminated, truncated)
         if bad >= 0:
             raise ValueError(f"actions must be finite, in [-1, 1]; copy {bad} got {a[bad]!r}")
         if n_bad:
@@ -608,8 +608,8 @@ class FJMVectorEnv(VectorEnv):
             from fjm_gym.rendering import FJMRenderer  # pygame is imported only when rendering
 
             self._renderer = FJMRenderer(self.render_mode, self.metadata["render_fps"])
-        x, out = self._x[0], self._out[0]
-        return self._renderer.draw(float(x[0]), float(x[2]), float(out[4]), float(self._k[0] * self.config.dt))
+        x, y_d = self._x[0], self._out[0]["ref"][0]
+        return self._renderer.draw(float(x[0]), float(x[2]), float(y_d), float(self._k[0] * self.config.dt))
 
     def close_extras(self, **kwargs: Any) -> None:
         if self._renderer is not None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from fjm_gym.actuator import ACT_SIZE, ACT_U, actuate, new_actuator, reset_actuator
+from fjm_gym.actuator import actuate, new_actuator, reset_actuator
 from fjm_gym.scenarios import FJMConfig, make_config
 
 DT = 1e-4
@@ -16,12 +16,12 @@ DT = 1e-4
 
 def run(actions, u_max=5.0, rate=None, lag=None, dt=DT):
     """The mean torques of the periods and the torques at the samples (0 first)."""
-    act = new_actuator(rate, lag, dt)
-    means, samples = [], [act[ACT_U]]
+    act = new_actuator(rate, lag, dt)[0]  # the actuator's record
+    means, samples = [], [act["u"]]
     for a in actions:
         a_applied, u = actuate(float(a), u_max, act, dt)
         means.append(u)
-        samples.append(act[ACT_U])
+        samples.append(act["u"])
     return np.array(means), np.array(samples)
 
 
@@ -39,10 +39,10 @@ def test_defaults_are_the_torque_limit_alone_bit_for_bit():
 
 def test_act_layout():
     act = new_actuator(100.0, 1e-3, DT)
-    assert act.shape == (ACT_SIZE,) and act[ACT_U] == 0.0
-    act[ACT_U] = 3.0
-    reset_actuator(act)
-    assert act[ACT_U] == 0.0
+    assert act.shape == (1,) and act[0]["u"] == 0.0
+    act[0]["u"] = 3.0
+    reset_actuator(act[0])
+    assert act[0]["u"] == 0.0
 
 
 def test_slew_limit_is_exact():
@@ -180,7 +180,7 @@ def test_env_torque_after_an_action_step_is_the_exact_zoh_lag_response():
     for j in range(n):
         _, _, _, _, info = env.step(np.ones(1, dtype=np.float32))
         assert info["torque"] == pytest.approx(means[j], rel=1e-12, abs=1e-14)
-        assert env.kernel_inputs()["act"][ACT_U] == pytest.approx(5.0 * -math.expm1(-(j + 1) * DT / tau), rel=1e-12)
+        assert env.kernel_inputs()["act"][0]["u"] == pytest.approx(5.0 * -math.expm1(-(j + 1) * DT / tau), rel=1e-12)
         _, _, _, _, plain_info = plain.step(np.array([info["torque"] / 5.0]))
         np.testing.assert_allclose(info["state"], plain_info["state"], rtol=1e-12, atol=1e-15)
 
@@ -200,7 +200,7 @@ def test_env_diverged_step_leaves_the_actuator_as_it_was():
             break
     assert terminated, "the motor speed bound was never left"
     np.testing.assert_array_equal(env.kernel_inputs()["act"], before)
-    assert 0.0 < before[ACT_U] < 5.0
+    assert 0.0 < before[0]["u"] < 5.0
 
 
 @pytest.mark.parametrize("noise_std", [0.0, 0.01])

@@ -28,7 +28,6 @@ from hypothesis import strategies as st
 import fjm_gym  # noqa: F401
 from fjm_agents import POLICIES
 from fjm_agents.policy import ControllerDivergedError
-from fjm_gym.actuator import ACT_U
 from fjm_gym.env import FJMEnv
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_gym.scenarios import SCENARIOS
@@ -172,7 +171,7 @@ def test_valid_env_draws_run_finite(scenario, kwargs, seed, options, actions):
     # monotonically from where it was towards the command, so its mean lies between the two
     dynamic = env.config.torque_rate_limit is not None or env.config.torque_lag is not None
     for action in actions:
-        before = env.kernel_inputs()["act"][ACT_U]
+        before = env.kernel_inputs()["act"][0]["u"]
         obs, reward, terminated, truncated, info = env.step(action)
         _check_step(env, obs, reward, terminated, info)
         command = np.clip(float(np.asarray(action).ravel()[0]), -1, 1) * env.u_max

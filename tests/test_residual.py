@@ -346,7 +346,7 @@ def test_reference_observation_is_the_reference_and_the_previous_action():
         a = np.array([0.625], dtype=np.float32)
         obs, _, _, _, info = env.step(a)
         obs_full, _, _, _, _ = full.step(a)
-        r = env._out[4:9]  # the reference y_d … y_d⁽⁴⁾ of the env's own observation buffer
+        r = env._out["ref"][0]  # the reference y_d … y_d⁽⁴⁾ of the env's own true values
         np.testing.assert_array_equal(obs, np.float32([r[0], r[1], r[2], r[3] / 10, r[4] / 100, 0.625]))
         np.testing.assert_array_equal(obs[:3], obs_full[4:7])  # the same y_d, ẏ_d, ÿ_d as the full observation
     with pytest.raises(ValueError, match="observation must be one of"):

@@ -1,0 +1,99 @@
+"""The plant layer's named records: structured NumPy dtypes the compiled kernels read by name.
+
+As MuJoCo splits a simulation into ``mjModel`` (what does not change while it runs) and
+``mjData`` (what advances), the plant's step takes a few records instead of two dozen
+positional arguments:
+
+* :data:`PLANT` — the constants of one episode's plant and of its control period
+  (``plant.p``, ``plant.dt``, ``plant.bound``, ...): read, never written, by a step;
+* :data:`SENSOR` — the constants of the measurement model (:mod:`fjm_gym.sensors`);
+* :data:`ACTUATOR` — the actuator model (:mod:`fjm_gym.actuator`): its constants and its state ``u``;
+* :data:`TRUE_VALUES` — what is true at the current state (the plant's output: state,
+  reference, ``d1``, ``d2``, ``e1``, FJM-v0's reward), written by each step;
+* :data:`MEASUREMENT` — what a controller receives (the measured state, the exact reference);
+* :data:`EPISODE` — FJM-v0's episode header: the records above nested in one, with the state and
+  the indices the env advances (``h.plant.dt``, ``h.out.e1``, ``h.act.u``). The parts whose length
+  varies (the noise block, the disturbance and reference tables, the time-terms row) stay in a
+  float64 buffer beside it (:func:`fjm_gym.step_kernel.episode_tables`).
+
+How to use them in a kernel (measured free: ``/docs/architecture.md``, "names over offsets"):
+a compiled function called from Python takes an *array* of records (length 1, or one per copy)
+and takes the record once, ``plant = plants[i]``; inlined sub-kernels take the record itself.
+A record points into its array: never store or return it. A nested float64 field
+(``plant.p``) is a view of the record's memory without reference counting. Every float field is
+float64, so the arithmetic is the same as with the packed vectors these records replaced, bit for
+bit; a change of a dtype recompiles every kernel that takes it.
+
+Units: rad, rad/s for the state ``[q, q̇, θ, θ̇]``; N·m for torques; s for times.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["PLANT", "SENSOR", "ACTUATOR", "TRUE_VALUES", "MEASUREMENT", "EPISODE"]
+
+_F8, _I8, _B = np.float64, np.int64, np.bool_
+
+#: The plant of one episode and its control period: what :func:`fjm_gym.step_kernel.plant_period`
+#: and :func:`~fjm_gym.step_kernel.fjm_step` read and a step does not change.
+PLANT = np.dtype([
+    ("p", _F8, 6),  # [M (kg), g (m/s²), L (m), K (N·m/rad), I (kg·m²), J (kg·m²)] of the true plant
+    ("w2_in", _F8),  # the inertia dividing w2 in d2 (kg·m²): I (printed reading) or J (physical)
+    ("dist_scale", _F8),  # factor of every disturbance term (fjm_gym.disturbances.compile_disturbance)
+    ("dt", _F8),  # control period (s)
+    ("n_sub", _I8),  # RK4 sub-steps per control period
+    ("u_max", _F8),  # torque of the action 1 (N·m): the torque limit
+    ("bound", _F8, 4),  # state_bound: |x_i| beyond it is divergence; also the observation bounds of x
+    ("effort_weight", _F8),  # weight of (u/u_max)² in FJM-v0's reward
+], align=True)
+
+#: The measurement model's constants (:func:`fjm_gym.sensors.new_sensor`).
+SENSOR = np.dtype([
+    ("noisy", _B),  # whether any noise_std is > 0 (False: the noise rows are not read)
+    ("noise_std", _F8, 4),  # standard deviation of the Gaussian noise per state (rad, rad/s)
+    ("encoders", _B),  # measure="encoders": only q and θ are measured (q̇, θ̇ are NaN)
+    ("step_q", _F8),  # quantisation step Δ of the link encoder (rad; 0: not quantised)
+    ("step_theta", _F8),  # quantisation step Δ of the motor encoder (rad; 0: not quantised)
+], align=True)
+
+#: The actuator model (:func:`fjm_gym.actuator.new_actuator`): constants, then the state ``u``.
+ACTUATOR = np.dtype([
+    ("rate", _F8),  # slew-rate limit R of the torque (N·m/s; inf: none)
+    ("tau", _F8),  # time constant τ of the first-order lag (s; 0: none)
+    ("decay", _F8),  # exp(−dt/τ) (0 without lag)
+    ("mean", _F8),  # τ(1 − exp(−dt/τ))/dt: the lag's mean response over a period (0 without lag)
+    ("u", _F8),  # state: the motor's torque at the last sample (N·m; 0 at rest)
+], align=True)
+
+#: The true values at the current state, written by every step (and by ``observe`` at a reset).
+TRUE_VALUES = np.dtype([
+    ("x", _F8, 4),  # the true state [q, q̇, θ, θ̇] (rad, rad/s)
+    ("ref", _F8, 5),  # the reference y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾ (rad, rad/sᵏ)
+    ("d1", _F8),  # the true lumped disturbance w1/I (rad/s²)
+    ("d2", _F8),  # the true lumped disturbance w2/w2_in (rad/s²)
+    ("e1", _F8),  # the tracking error q − y_d (rad)
+    ("reward", _F8),  # FJM-v0's reward of the step that led here
+], align=True)
+
+#: What a controller receives (:func:`fjm_gym.step_kernel.measure`).
+MEASUREMENT = np.dtype([
+    ("x", _F8, 4),  # the measured state (rad, rad/s; NaN for what is not measured)
+    ("ref", _F8, 5),  # the exact reference (rad, rad/sᵏ)
+], align=True)
+
+#: FJMEnv's episode header: everything :func:`fjm_gym.step_kernel.packed_step` reads or
+#: advances that has a fixed size.
+EPISODE = np.dtype([
+    ("plant", PLANT),
+    ("sensor", SENSOR),
+    ("act", ACTUATOR),  # advanced by every step, back at rest at a reset
+    ("out", TRUE_VALUES),  # the true values at the current state
+    ("meas", MEASUREMENT),  # scratch: the measurement behind the last observation
+    ("x", _F8, 4),  # the true state, advanced in place
+    ("noise_i", _I8),  # row of the noise block the next observation uses
+    ("n_dist", _I8),  # rows of the disturbance table in the buffer
+    ("n_ref", _I8),  # rows of the reference table in the buffer
+], align=True)
+
+# -- FJM-v0 vector env (fjm_gym.vector_env) --
