@@ -10,6 +10,11 @@ the parent as an argument is always the case. They hold exactly the parent's num
 Used where a benchmark shows they matter: the episode runner
 (:func:`fjm_agents.closed_loop.run_closed_loop`: 197 ns per step with them, 477 ns without, a 10 s
 RBCFC episode; ``python benchmarks/bench_core.py``, figure 4) and the vector env's loop over copies.
+The records of :mod:`fjm_gym.records` need none: a record taken from its array (``plants[i]``)
+and its nested fields (``plant.p``, ``out.ref``) carry no reference count, so the plant's
+constants, the sensor, the actuator and the true values and measurement are passed as records;
+what is borrowed is the plain float64 arrays (the controller's state and constants, the state,
+the noise rows, the disturbance and reference tables, the time-terms rows).
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ positional arguments:
   varies (the noise block, the disturbance and reference tables, the time-terms row) stay in a
   float64 buffer beside it (:func:`fjm_gym.step_kernel.episode_tables`).
 
-How to use them in a kernel (measured free: ``/docs/architecture.md``, "names over offsets"):
+How to use them in a kernel (measured free: the architecture page, "Names over offsets"):
 a compiled function called from Python takes an *array* of records (length 1, or one per copy)
 and takes the record once, ``plant = plants[i]``; inlined sub-kernels take the record itself.
 A record points into its array: never store or return it. A nested float64 field
