@@ -32,9 +32,9 @@ def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise,
        with noise row ``i`` and the sensor's record ``sensor`` (:func:`fjm_gym.step_kernel.measure`);
     2. residual (``res_channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
        agent's ``res_target`` and the previously applied ``res_applied``);
-    3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; state ``s``,
-       constants ``c``, its torque of action 1 ``u_max``), which returns the float32 action as
-       ``policy.predict`` does;
+    3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; state record ``s``,
+       constants record ``c`` (:mod:`fjm_agents.records`), its torque of action 1 ``u_max``), which
+       records the float32 action ``s.sig.action`` as ``policy.predict`` returns it;
     4. actuator, plant over ``plant.dt``, divergence (:func:`fjm_gym.step_kernel.plant_period`
        with the plant's record ``plant``, the actuator's record ``act``, advanced in place, the
        step's time-only terms ``row`` and the state parts ``b1_0, b2_0`` at ``x``).

@@ -39,6 +39,7 @@ from fjm_agents import batch
 from fjm_agents.batch import Episode, default_workers, episode_grid, run_batch
 from fjm_agents.closed_loop import new_step_values, run_closed_loop, work_size
 from fjm_agents.controller_kernels import KIND_IDS
+from fjm_agents.records import new_signals
 from fjm_agents.residual_channels import CHANNEL_NONE
 from fjm_agents.metrics import PAPER_DEFINITIONS
 from fjm_gym.dynamics import derivative, fill_time_terms, time_terms_width
@@ -114,6 +115,7 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
     table = np.empty((n, time_terms_width(k["substeps"])))
     fill_time_terms(k["dt"], k["substeps"], k["dist_terms"], k["ref_terms"], table)
     none2, none1, metrics = np.zeros((1, 4)), np.zeros(1), np.empty(len(batch.METRICS))
+    no_signals = new_signals(1)  # no recording, but the signals recording's type
     defs = PAPER_DEFINITIONS
 
     def run():
@@ -121,7 +123,7 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
                k["act"].copy(), k["x"].copy(), k["dist_terms"], k["ref_terms"], none2, table, n, defs.mse_window[0],
                defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
                np.zeros(work_size(k["substeps"])), *new_step_values(), 0, False, none2, none2,
-               none2, none1, none2, none2, CHANNEL_NONE, none1, 1.0, 0.0, math.inf)
+               none2, none1, none2, no_signals, CHANNEL_NONE, none1, 1.0, 0.0, math.inf)
 
     run()
     return run
