@@ -105,9 +105,9 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
     n_sub = plant.n_sub
     scratch = borrow(work)  # the time-only terms of a step
     # Borrowed views (fjm_gym._views) of the arrays the step passes to inlined kernels: the
-    # same numbers, without counting references in the loop. Needed: a 10 s RBCFC episode takes
-    # 197 ns per step with them, 477 ns with plain arrays and slices (CPU time, medians of 5 on two
-    # loaded cores; `python benchmarks/bench_core.py`, figure 4).
+    # same numbers, without counting references in the loop. Needed: with the records in place a
+    # 10 s RBCFC episode takes 140 ns per step with them, 206 ns with plain arrays (CPU time,
+    # medians of 3 on two cores at load 3.5; `python benchmarks/bench_core.py --quick`, figure 4).
     x, noise = borrow(x), borrow_matrix(noise)
     dist_terms, ref_terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms)
     observe(plant, 0.0, x, dist_terms, ref_terms, out)
