@@ -211,12 +211,12 @@ def copy_records(records: np.ndarray) -> np.ndarray:
 
 
 def internal_states(states: np.ndarray) -> np.ndarray:
-    """The :data:`INTERNAL_STATES` of ``states`` (n,) as float64 rows (n, 20), in field order."""
+    """The :data:`INTERNAL_STATES` of ``states`` (n,) as float64 rows (n, 19), in field order."""
     return np.concatenate([states[name].reshape(states.shape[0], -1) for name in INTERNAL_STATES], axis=1)
 
 
 def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
-    """Write rows ``values`` (n, 20) of :func:`internal_states`'s layout into ``states`` (n,)."""
+    """Write rows ``values`` (n, 19) of :func:`internal_states`'s layout into ``states`` (n,)."""
     start = 0
     for name in INTERNAL_STATES:
         width = int(np.prod(STATE_DTYPE[name].shape, dtype=np.int64))
