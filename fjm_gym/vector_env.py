@@ -16,7 +16,7 @@ from numba import prange
 
 from fjm_gym import EPISODE_STEPS
 from fjm_gym._jit import njit, njit_inline, njit_parallel
-from fjm_gym._views import borrow, borrow_block, borrow_row
+from fjm_gym._views import borrow_block, borrow_row
 from fjm_gym.actuator import reset_actuator
 from fjm_gym.disturbances import disturbance_state_part, is_random_disturbance
 from fjm_gym.dynamics import (
@@ -24,11 +24,12 @@ from fjm_gym.dynamics import (
 )
 from fjm_gym.env import FJMEnv, actions_to_array
 from fjm_gym.params import FJMParams
+from fjm_gym.records import VECTOR_CONSTANTS, VECTOR_COPY, VECTOR_INFO
 from fjm_gym.references import is_random_reference
 from fjm_gym.scenarios import FJMConfig
-from fjm_gym.step_kernel import NOISE_BLOCK, OUT_D1, OUT_D2, OUT_REWARD, OUT_SIZE, fjm_step, observation, observe
+from fjm_gym.step_kernel import NOISE_BLOCK, OUT_D1, OUT_D2, OUT_REWARD, fjm_step, observation, observe
 
-__all__ = ["FJMVectorEnv", "MAX_NUM_ENVS", "check_vector_arguments", "copy_seeds", "reset_mask",
+__all__ = ["FJMVectorEnv", "MAX_NUM_ENVS", "NativeVectorEnv", "check_vector_arguments", "copy_seeds", "reset_mask",
            "serial_and_parallel"]
 
 #: Upper bound of ``num_envs`` (a copy's arrays take about 40 kB, most of it its noise block when
@@ -42,167 +43,170 @@ _MAX_SHARED_BYTES = 128 * 2**20
 #: Uniform numbers drawn ahead from each copy's RNG for its resets when noise is off (see
 #: ``FJMVectorEnv``, "Resets"): one vectorised draw per ``DRAW_AHEAD / draws per reset`` resets.
 DRAW_AHEAD = 256
-
-
-# Layout of the per-copy parameter rows and of the shared constants of the kernels.
-PAR_P = slice(0, 6)  # [M, g, L, K, I, J] of the copy's true plant
-PAR_W2_IN, PAR_SCALE, PAR_SIZE = 6, 7, 8
-(C_DT, C_U_MAX, C_EFFORT, C_MAX_STEPS, C_NOISY, C_N_SUB, C_N_SHARED, C_DRAWS, C_RATIO, C_RATIO_LO, C_RATIO_HI,
- C_SPREAD, C_W2_J, C_SIZE) = range(14)
-# Columns of the per-copy info block the kernels write.
-I_STATE, I_REFERENCE = slice(0, 4), slice(4, 9)
-I_TIME, I_TORQUE, I_D1, I_D2, I_SIZE = 9, 10, 11, 12, 13
-_INFO_KEYS = ("time", "state", "reference", "torque", "d1", "d2", "diverged")
+#: The keys of a step's info (the fields of :data:`fjm_gym.records.VECTOR_INFO`), each with its mask ``"_" + key``.
+_INFO_KEYS = VECTOR_INFO.names
 
 
 @njit_inline
-def _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws, draw_i, noise,
-                noise_i, b_cache, bound, noise_std, sensor, meas, consts, obs, rew, info, terminated, truncated):
-    """Reset copy ``i`` as ``FJMEnv.reset`` does, and write its reset observation and info.
+def _write_info(inf, out, time, torque, diverged):
+    """Copy ``i``'s info record ``inf`` from its true values ``out`` at ``time``."""
+    inf.time = time
+    for m in range(4):
+        inf.state[m] = out[m]
+    for m in range(5):
+        inf.reference[m] = out[4 + m]
+    inf.torque = torque
+    inf.d1 = out[OUT_D1]
+    inf.d2 = out[OUT_D2]
+    inf.diverged = diverged
 
-    With ``consts[C_DRAWS]`` set, the copy's randomisation is drawn here from its row of
-    ``draws`` (uniform numbers in [0, 1) of its RNG, in stream order, from ``draw_i[i]`` on),
-    by NumPy's formulas (``Generator.uniform(lo, hi)`` is ``lo + (hi − lo)·u``) in FJMEnv's
-    order: the load-mass ratio, the five parameter factors, the four of ``x(0)``. Otherwise the
-    caller has loaded the episode (``x``, ``par``, the tables) from an ``FJMEnv`` reset. Row 0 of
-    the noise block is the reset observation's, as in ``FJMEnv.reset``.
+
+@njit_inline
+def _reset_copy(c, g, drawn, dist, ref, noise, obs):
+    """Reset the copy of record ``c`` (:data:`fjm_gym.records.VECTOR_COPY`) as ``FJMEnv.reset``
+    does, and write its reset observation ``obs`` (its info: :func:`_write_info` of ``c.out``).
+
+    With ``g.draw_resets`` (``g``: the shared :data:`fjm_gym.records.VECTOR_CONSTANTS`), the
+    copy's randomisation is drawn here from ``drawn`` (its uniform numbers in [0, 1), in its
+    RNG's stream order, from ``c.draw_i`` on), by NumPy's formulas (``Generator.uniform(lo, hi)``
+    is ``lo + (hi − lo)·u``) in FJMEnv's order: the load-mass ratio, the five parameter factors,
+    the four of ``x(0)``. Otherwise the caller has loaded the episode (``c.x``, ``c.p``, the
+    tables) from an ``FJMEnv`` reset. Row 0 of the copy's ``noise`` block is the reset
+    observation's, as in ``FJMEnv.reset``; ``dist`` and ``ref`` are the copy's tables.
 
     Returns False if ``x(0)`` lies outside the bounds (the copy is then not usable: the caller
     raises ``ValueError``, as ``FJMEnv.reset`` does).
     """
-    p = borrow_row(par, i)
-    xi = borrow_row(x, i)
-    if consts[C_DRAWS] != 0.0:
-        d = borrow_row(draws, i)
-        j = draw_i[i]
+    p = c.p
+    x = c.x
+    if g.draw_resets:
+        j = c.draw_i
         for m in range(6):
-            p[m] = base_p[m]
-        if consts[C_RATIO] != 0.0:
-            lo, hi = consts[C_RATIO_LO], consts[C_RATIO_HI]
-            ratio = lo + (hi - lo) * d[j]
+            p[m] = g.base_p[m]
+        if g.random_mass:
+            lo, hi = g.ratio_lo, g.ratio_hi
+            ratio = lo + (hi - lo) * drawn[j]
             j += 1
             p[0] = p[0] * ratio  # M and I scale together: a load of the same shape
             p[P_I] = p[P_I] * ratio
-        s = consts[C_SPREAD]
+        s = g.param_spread
         if s > 0.0:
             lo, hi = 1.0 - s, 1.0 + s
-            p[0] = p[0] * (lo + (hi - lo) * d[j])  # M, L, K, I, J in FJMEnv's order (g is not drawn)
+            p[0] = p[0] * (lo + (hi - lo) * drawn[j])  # M, L, K, I, J in FJMEnv's order (g is not drawn)
             for m in range(1, 5):
-                p[m + 1] = p[m + 1] * (lo + (hi - lo) * d[j + m])
+                p[m + 1] = p[m + 1] * (lo + (hi - lo) * drawn[j + m])
             j += 5
-        par[i, PAR_W2_IN] = p[P_J] if consts[C_W2_J] != 0.0 else p[P_I]
-        x_new = np.empty(4)
+        c.w2_in = p[P_J] if g.w2_in_is_j else p[P_I]
+        c.draw_i = j + 4
         for m in range(4):
-            x_new[m] = x0[i, m] + (-1.0 + 2.0 * d[j + m]) * x0_spread[i, m]
-        draw_i[i] = j + 4
-        for m in range(4):
-            if not abs(x_new[m]) < bound[m]:
+            x[m] = c.x0[m] + (-1.0 + 2.0 * drawn[j + m]) * c.x0_spread[m]
+            if not abs(x[m]) < g.bound[m]:
                 return False
-        for m in range(4):
-            xi[m] = x_new[m]
-    reset_actuator(borrow_row(act, i))  # the motor starts without torque
-    k[i] = 0
-    elapsed[i] = 0
-    dist_i = borrow_block(dist, i, n_dist[i])
-    ref_i = borrow_block(ref, i, n_ref[i])
-    oi = borrow_row(out, i)
-    scale = par[i, PAR_SCALE]
-    observe(0.0, xi, p, par[i, PAR_W2_IN], dist_i, scale, ref_i, oi)
-    b1, b2 = disturbance_state_part(xi[1], xi[3], dist_i, scale)
-    b_cache[i, 0] = b1  # the first step's first RK4 stage is at this state
-    b_cache[i, 1] = b2
-    noisy = consts[C_NOISY] != 0.0
-    observation(oi, borrow_block(noise, i, noise.shape[1]), 0, noisy, noise_std, bound, sensor, borrow_row(meas, i),
-                borrow_row(obs, i))
-    noise_i[i] = 1 if noisy else 0
-    rew[i] = 0.0
-    for m in range(9):
-        info[i, m] = oi[m]  # state and reference (I_STATE, I_REFERENCE)
-    info[i, I_TIME] = 0.0
-    info[i, I_TORQUE] = 0.0
-    info[i, I_D1] = oi[OUT_D1]
-    info[i, I_D2] = oi[OUT_D2]
-    terminated[i] = False
-    truncated[i] = False
+    reset_actuator(c.act)  # the motor starts without torque
+    c.k = 0
+    c.elapsed = 0
+    out = c.out
+    observe(0.0, x, p, c.w2_in, dist, c.dist_scale, ref, out)
+    c.b1, c.b2 = disturbance_state_part(x[1], x[3], dist, c.dist_scale)  # the first step's first RK4 stage
+    observation(out, noise, 0, g.noisy, g.noise_std, g.bound, g.sensor, c.meas, obs)
+    c.noise_i = 1 if g.noisy else 0
     return True
 
 
 @njit
-def _reset_copies(mask, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws, draw_i,
-                  noise, noise_i, b_cache, bound, noise_std, sensor, meas, consts, obs, rew, info, terminated,
-                  truncated):
-    """:func:`_reset_copy` of every copy ``i`` with ``mask[i]``; returns the first whose ``x(0)``
-    lies outside the bounds, or −1."""
+def _reset_copies(mask, copies, consts, dist, ref, drawn, noise, obs, info):
+    """:func:`_reset_copy` of every copy ``i`` with ``mask[i]`` (the arrays as
+    :func:`_step_copies`'); returns the first whose ``x(0)`` lies outside the bounds, or −1."""
+    g = consts[0]
     for i in range(mask.shape[0]):
-        if mask[i] and not _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread,
-                                       draws, draw_i, noise, noise_i, b_cache, bound, noise_std, sensor, meas,
-                                       consts, obs, rew, info, terminated, truncated):
-            return i
+        if mask[i]:
+            c = copies[i]
+            if not _reset_copy(c, g, borrow_row(drawn, i), borrow_block(dist, i, c.n_dist),
+                               borrow_block(ref, i, c.n_ref), borrow_block(noise, i, noise.shape[1]),
+                               borrow_row(obs, i)):
+                return i
+            _write_info(info[i], c.out, 0.0, 0.0, False)
     return -1
 
 
-def _step_copies(actions, skip, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws,
-                 draw_i, noise, noise_i, b_cache, shared, scratch, bound, noise_std, sensor, meas, consts, obs, rew,
-                 info, terminated, truncated):
-    """One FJM-v0 step of every copy ``i`` with ``skip[i]`` False: FJM-v0's one step
+def _step_copies(actions, autoreset, copies, consts, dist, ref, drawn, noise, shared, scratch, obs, rew, info,
+                 terminated, truncated):
+    """One FJM-v0 step of every copy ``i`` with ``autoreset[i]`` False: FJM-v0's one step
     (:func:`fjm_gym.step_kernel.fjm_step`) with the time-only terms read from ``shared`` when the
-    copies share them; the copies with ``skip[i]`` (their episode ended at the last step:
-    Gymnasium's next-step autoreset) are reset by :func:`_reset_copy`.
+    copies share them; the copies with ``autoreset[i]`` (their episode ended at the last step:
+    Gymnasium's next-step autoreset) are reset by :func:`_reset_copy`. ``autoreset[i]`` is then
+    set to whether copy ``i``'s episode ended at this step (each copy reads and writes only its
+    own entry).
 
-    The copies' rows are borrowed views (:mod:`fjm_gym._views`): numba counts references to
-    array arguments and slices with atomic operations, and two dozen of them per copy cost more
-    than the copy's RK4 step. Compiled twice below, for one core (``prange`` is then ``range``)
-    and for all cores.
+    :param copies: the copies' records (:data:`fjm_gym.records.VECTOR_COPY`), advanced in place.
+    :param consts: one :data:`fjm_gym.records.VECTOR_CONSTANTS` record.
+    :param dist, ref: the copies' disturbance and reference tables ``(n, rows, 5)``, ``(n, rows, 4)``.
+    :param drawn: each copy's uniform numbers for its resets; ``noise`` its noise block.
+    :param shared, scratch: the shared time-only terms, one row per step; a row per copy.
+    :param obs, rew, info, terminated, truncated: outputs, one entry per copy (``info``: :data:`fjm_gym.records.VECTOR_INFO`).
 
-    Returns ``(first copy whose action is not finite or −1, copies whose reset failed)``; with a
-    bad action nothing was changed.
+    The tables' rows are borrowed views (:mod:`fjm_gym._views`): numba counts references to
+    array arguments and slices with atomic operations, which per copy would cost more than its
+    RK4 step (records and their fields carry no reference). Compiled twice below, for one core
+    (``prange`` is then ``range``) and for all cores.
+
+    Returns ``(first copy whose action is not finite or −1, copies whose reset failed, copies
+    reset with fewer than a reset's numbers left in ``drawn``, episodes ended, copies stepped
+    whose noise block is used up)``; with a bad action nothing was changed.
     """
-    for i in range(x.shape[0]):
-        if not skip[i] and not math.isfinite(actions[i]):
-            return i, 0
-    bound_b, noise_std_b, sensor_b = borrow(bound), borrow(noise_std), borrow(sensor)
-    dt, u_max, effort = consts[C_DT], consts[C_U_MAX], consts[C_EFFORT]
-    n_sub = int(consts[C_N_SUB])
-    noisy = consts[C_NOISY] != 0.0
+    n = copies.shape[0]
+    for i in range(n):
+        if not autoreset[i] and not math.isfinite(actions[i]):
+            return i, 0, 0, 0, 0
     n_bad = 0
-    for i in prange(x.shape[0]):
-        if skip[i]:
-            if not _reset_copy(i, x, act, out, k, elapsed, par, base_p, dist, n_dist, ref, n_ref, x0, x0_spread, draws,
-                               draw_i, noise, noise_i, b_cache, bound_b, noise_std_b, sensor_b, meas, consts, obs,
-                               rew, info, terminated, truncated):
+    n_low = 0
+    n_ends = 0
+    n_noise_used = 0
+    for i in prange(n):
+        g = consts[0]
+        c = copies[i]
+        dist_i = borrow_block(dist, i, c.n_dist)
+        ref_i = borrow_block(ref, i, c.n_ref)
+        noise_i = borrow_block(noise, i, noise.shape[1])
+        # (the info is written at one place below: numba's parallel lowering lost writes to the
+        # info record's array fields made in the inlined reset)
+        if autoreset[i]:
+            if not _reset_copy(c, g, borrow_row(drawn, i), dist_i, ref_i, noise_i, borrow_row(obs, i)):
                 n_bad += 1
-            continue
-        dist_i = borrow_block(dist, i, n_dist[i])
-        ref_i = borrow_block(ref, i, n_ref[i])
-        ki = k[i]
-        if ki < consts[C_N_SHARED]:
-            row = borrow_row(shared, ki)
+            elif g.draw_resets and c.draw_i > drawn.shape[1] - g.draws_per_reset:
+                n_low += 1
+            rew[i] = 0.0
+            time, u, diverged, ended = 0.0, 0.0, False, False
         else:
-            row = borrow_row(scratch, i)
-            step_time_terms(ki, dt, n_sub, dist_i, ref_i, row)
-        oi = borrow_row(out, i)
-        diverged, u, b1, b2 = fjm_step(borrow_row(x, i), actions[i], u_max, borrow_row(act, i), dt, n_sub,
-                                       borrow_row(par, i), par[i, PAR_W2_IN], dist_i, par[i, PAR_SCALE], row,
-                                       b_cache[i, 0], b_cache[i, 1], bound_b, effort,
-                                       borrow_block(noise, i, noise.shape[1]), noise_i[i], noisy, noise_std_b, sensor_b,
-                                       oi, borrow_row(meas, i), borrow_row(obs, i))
-        b_cache[i, 0] = b1  # the next step's first RK4 stage is at the new state
-        b_cache[i, 1] = b2
-        if not diverged:
-            k[i] = ki + 1
-        if noisy:
-            noise_i[i] += 1
-        elapsed[i] += 1
-        rew[i] = oi[OUT_REWARD]
-        for m in range(9):
-            info[i, m] = oi[m]  # state and reference (I_STATE, I_REFERENCE)
-        info[i, I_TIME] = k[i] * dt
-        info[i, I_TORQUE] = u
-        info[i, I_D1] = oi[OUT_D1]
-        info[i, I_D2] = oi[OUT_D2]
+            ki = c.k
+            if ki < g.n_shared:
+                row = borrow_row(shared, ki)
+            else:
+                row = borrow_row(scratch, i)
+                step_time_terms(ki, g.dt, g.n_sub, dist_i, ref_i, row)
+            diverged, u, b1, b2 = fjm_step(c.x, actions[i], g.u_max, c.act, g.dt, g.n_sub, c.p, c.w2_in, dist_i,
+                                           c.dist_scale, row, c.b1, c.b2, g.bound, g.effort_weight, noise_i,
+                                           c.noise_i, g.noisy, g.noise_std, g.sensor, c.out, c.meas,
+                                           borrow_row(obs, i))
+            c.b1 = b1  # the next step's first RK4 stage is at the new state
+            c.b2 = b2
+            if not diverged:
+                c.k = ki + 1
+            if g.noisy:
+                c.noise_i += 1
+                if c.noise_i >= noise.shape[1]:
+                    n_noise_used += 1
+            c.elapsed += 1
+            rew[i] = c.out[OUT_REWARD]
+            time = c.k * g.dt
+            ended = g.max_steps >= 0 and c.elapsed >= g.max_steps
+        _write_info(info[i], c.out, time, u, diverged)
         terminated[i] = diverged
-        truncated[i] = consts[C_MAX_STEPS] >= 0.0 and elapsed[i] >= consts[C_MAX_STEPS]
-    return -1, n_bad
+        truncated[i] = ended
+        autoreset[i] = diverged or ended
+        if diverged or ended:
+            n_ends += 1
+    return -1, n_bad, n_low, n_ends, n_noise_used
 
 
 def serial_and_parallel(function: Any) -> tuple[Any, Any]:
@@ -266,7 +270,28 @@ def reset_mask(mask: Any, num_envs: int, has_reset: bool) -> np.ndarray:
     return mask
 
 
-class FJMVectorEnv(VectorEnv):
+class NativeVectorEnv(VectorEnv):
+    """What the vector envs that step their copies in one compiled call share (FJM-v0's and
+    FJMResidual-v0's): the checks at the start of ``step``.
+
+    A subclass keeps ``num_envs``, ``_has_reset`` (set by its ``reset``) and ``_autoreset`` (a
+    bool array: the copies whose episode ended at the last step, which the next step resets).
+    """
+
+    num_envs: int
+    _has_reset: bool
+    _autoreset: np.ndarray
+
+    def _step_actions(self, actions: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The start of ``step(actions)``: ``RuntimeError`` before the first ``reset``, then the
+        actions checked by FJM-v0's rules (:func:`fjm_gym.env.actions_to_array`: a float64 array
+        of shape ``(num_envs,)``) and the autoreset mask of this step (``_autoreset``)."""
+        if not self._has_reset:
+            raise RuntimeError("call reset() before step()")
+        return actions_to_array(actions, self.num_envs), self._autoreset
+
+
+class FJMVectorEnv(NativeVectorEnv):
     r"""
     ## Description
 
@@ -369,11 +394,9 @@ class FJMVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator | None] = [None] * n
 
         ki = first.kernel_inputs()
-        self._bound = np.array(cfg.state_bound, dtype=np.float64)
-        self._sensor = ki["sensor"]  # what is measured (fjm_gym.sensors)
         self._obs_size = self.single_observation_space.shape[0]
-        self._noise_std = np.array(cfg.noise_std, dtype=np.float64)
-        self._noisy = bool(np.any(self._noise_std > 0))
+        noise_std = np.array(cfg.noise_std, dtype=np.float64)
+        self._noisy = bool(np.any(noise_std > 0))
         n_sub = int(cfg.substeps)
         width = time_terms_width(n_sub)
         n_shared = min(self.max_episode_steps or EPISODE_STEPS, _MAX_SHARED_STEPS,
@@ -385,46 +408,45 @@ class FJMVectorEnv(VectorEnv):
         self._random_params = random_mass or spread > 0
         #: uniform numbers one reset draws: the load-mass ratio, five parameter factors, x(0)
         self._draws_per_reset = int(random_mass) + (5 if spread > 0 else 0) + 4
-        self._consts = np.zeros(C_SIZE)
-        self._consts[[C_DT, C_U_MAX, C_EFFORT, C_NOISY, C_N_SUB, C_N_SHARED, C_DRAWS, C_RATIO, C_SPREAD, C_W2_J]] = (
-            cfg.dt, cfg.u_max, cfg.effort_weight, float(self._noisy), n_sub, n_shared, float(not random_tables),
-            float(random_mass), spread, float(cfg.d2_reading == "physical"))
+        self._consts = np.zeros(1, dtype=VECTOR_CONSTANTS)
+        g = self._consts[0]
+        g["dt"], g["u_max"], g["effort_weight"], g["n_sub"], g["n_shared"] = (
+            cfg.dt, cfg.u_max, cfg.effort_weight, n_sub, n_shared)
+        g["max_steps"] = -1 if self.max_episode_steps is None else self.max_episode_steps
+        g["noisy"], g["draw_resets"], g["draws_per_reset"] = self._noisy, not random_tables, self._draws_per_reset
+        g["random_mass"], g["param_spread"], g["w2_in_is_j"] = random_mass, spread, cfg.d2_reading == "physical"
         if random_mass:
-            self._consts[[C_RATIO_LO, C_RATIO_HI]] = cfg.load_mass_ratio
-        self._consts[C_MAX_STEPS] = -1.0 if self.max_episode_steps is None else self.max_episode_steps
+            g["ratio_lo"], g["ratio_hi"] = cfg.load_mass_ratio
+        g["base_p"] = cfg.params.as_array()  # the true plant before the randomisation
+        g["bound"] = cfg.state_bound
+        g["noise_std"] = noise_std
+        g["sensor"] = ki["sensor"]  # what is measured (fjm_gym.sensors)
 
-        # The copies' episodes, one row each, advanced in place by the kernels.
-        self._x = np.zeros((n, 4))
-        self._act = np.tile(ki["act"], (n, 1))  # each copy's actuator (fjm_gym.actuator), reset with the copy
-        self._out = np.zeros((n, OUT_SIZE))  # the env's observation buffer (state, reference, d1, d2, e1, reward)
-        self._k = np.zeros(n, dtype=np.int64)  # step index of the current state
-        self._elapsed = np.zeros(n, dtype=np.int64)  # steps since the reset, as TimeLimit counts them
-        self._base_p = cfg.params.as_array()  # the true plant before the randomisation
-        self._par = np.zeros((n, PAR_SIZE))
-        self._par[:, PAR_P] = ki["p"]
-        self._par[:, PAR_W2_IN] = ki["w2_in"]
-        self._par[:, PAR_SCALE] = ki["dist_scale"]
+        # The copies' episodes, one record each, advanced in place by the kernels.
+        self._copies = np.zeros(n, dtype=VECTOR_COPY)
+        c = self._copies
+        c["act"] = ki["act"]
+        c["p"], c["w2_in"], c["dist_scale"] = ki["p"], ki["w2_in"], ki["dist_scale"]
+        c["x0"], c["x0_spread"] = cfg.x0, cfg.x0_spread
+        c["n_dist"], c["n_ref"] = ki["dist_terms"].shape[0], ki["ref_terms"].shape[0]
         self._dist = np.zeros((n, max(1, ki["dist_terms"].shape[0]), 5))
         self._dist[:, :ki["dist_terms"].shape[0]] = ki["dist_terms"]
-        self._n_dist = np.full(n, ki["dist_terms"].shape[0], dtype=np.int64)
         self._ref = np.zeros((n, max(1, ki["ref_terms"].shape[0]), 4))
         self._ref[:, :ki["ref_terms"].shape[0]] = ki["ref_terms"]
-        self._n_ref = np.full(n, ki["ref_terms"].shape[0], dtype=np.int64)
-        self._x0 = np.tile(np.array(cfg.x0), (n, 1))  # x(0) and its spread of each copy's next reset
-        self._x0_spread = np.tile(np.array(cfg.x0_spread), (n, 1))
         ahead = 1 if random_tables else (self._draws_per_reset if self._noisy else DRAW_AHEAD)
-        self._draws = np.zeros((n, ahead))  # each copy's stream of uniform numbers for its resets ...
-        self._draw_i = np.full(n, ahead, dtype=np.int64)  # ... from this index on (all used: none drawn yet)
+        self._draws = np.zeros((n, ahead))  # each copy's stream of uniform numbers for its resets, from draw_i on
+        c["draw_i"] = ahead  # (all used: none drawn yet)
         self._noise = np.zeros((n, NOISE_BLOCK, 4) if self._noisy else (n, 1, 4))
-        self._noise_i = np.zeros(n, dtype=np.int64)
-        self._b_cache = np.zeros((n, 2))  # state parts of (w1, w2) at the current state
-        self._meas = np.zeros((n, 9))  # scratch of the measurement behind each observation
         self._scratch = np.zeros((n, width))
-        self._autoreset = np.zeros(n, dtype=bool)
-        self._params = [cfg.params] * n  # FJMParams of each copy's episode; None: make it from its row of _par
+        self._autoreset = np.zeros(n, dtype=bool)  # copies whose episode ended at the last step
+        self._ended = 0  # how many
+        self._noise_used = 0  # copies stepped last whose noise block is used up
+        #: FJMParams of each copy's episode; None: make it from its record's p when asked for
+        self._params = np.full(n, cfg.params, dtype=object)
         self._obs = np.zeros((n, self._obs_size))
         self._all = np.ones(n, dtype=bool)
         self._all.flags.writeable = False
+        self._all_masks = {"_" + key: self._all for key in _INFO_KEYS}
         self._has_reset = False
 
     # -- resets ----------------------------------------------------------------------------------
@@ -451,13 +473,10 @@ class FJMVectorEnv(VectorEnv):
             self._ref = np.concatenate([self._ref, np.zeros((self.num_envs, ref.shape[0] - self._ref.shape[1], 4))],
                                        axis=1)
         self._dist[i, :dist.shape[0]] = dist
-        self._n_dist[i] = dist.shape[0]
         self._ref[i, :ref.shape[0]] = ref
-        self._n_ref[i] = ref.shape[0]
-        self._x[i] = ki["x"]
-        self._par[i, PAR_P] = ki["p"]
-        self._par[i, PAR_W2_IN] = ki["w2_in"]
-        self._par[i, PAR_SCALE] = ki["dist_scale"]
+        c = self._copies[i]
+        c["n_dist"], c["n_ref"] = dist.shape[0], ref.shape[0]
+        c["x"], c["p"], c["w2_in"], c["dist_scale"] = ki["x"], ki["p"], ki["w2_in"], ki["dist_scale"]
         if self._noisy:
             self._noise[i] = env.draw_noise(NOISE_BLOCK)  # row 0 is the reset observation's
         self._params[i] = info["params"]
@@ -468,23 +487,29 @@ class FJMVectorEnv(VectorEnv):
             for i in copies:
                 self._load_copy(int(i), None, None)
             return
-        need = self._draws_per_reset
         if self._noisy:  # this reset's numbers, then its noise block: FJMEnv.reset's order
             for i in copies:
                 rng = self._rng(int(i))
-                self._draws[i] = rng.random(need)
-                self._draw_i[i] = 0
+                self._draws[i] = rng.random(self._draws_per_reset)
+                self._copies[i]["draw_i"] = 0
                 self._noise[i] = rng.standard_normal((NOISE_BLOCK, 4))
-            return
-        ahead = self._draws.shape[1]
-        for i in copies[self._draw_i[copies] > ahead - need]:  # the rest of the buffer first, then new numbers
-            left = ahead - self._draw_i[i]
+        else:
+            self._draw_ahead(copies)
+        if self._random_params:
+            self._params[copies] = None  # made from the drawn row when asked for
+
+    def _draw_ahead(self, copies: np.ndarray) -> None:
+        """Without noise: refill the drawn numbers of those of ``copies`` that have less than a
+        reset's worth left (the rest of the buffer first, then the next numbers of the copy's
+        stream). Done after each reset that leaves a copy short (the step kernel counts them),
+        so that the compiled autoresets never wait for Python."""
+        ahead, need = self._draws.shape[1], self._draws_per_reset
+        draw_i = self._copies["draw_i"]
+        for i in copies[draw_i[copies] > ahead - need]:
+            left = ahead - draw_i[i]
             self._draws[i, :left] = self._draws[i, ahead - left:]
             self._draws[i, left:] = self._rng(int(i)).random(ahead - left)
-            self._draw_i[i] = 0
-        if self._random_params:
-            for i in copies:
-                self._params[i] = None  # made from the drawn row when asked for
+            draw_i[i] = 0
 
     def _reset_options(self, options: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
         """``x0`` and ``x0_spread`` of ``reset(options=...)``, checked as ``FJMEnv.reset`` checks them."""
@@ -500,23 +525,22 @@ class FJMVectorEnv(VectorEnv):
 
     def _copy_params(self, i: int) -> FJMParams:
         if self._params[i] is None:
-            self._params[i] = FJMParams(*self._par[i, PAR_P].tolist())
+            self._params[i] = FJMParams(*self._copies[i]["p"].tolist())
         return self._params[i]
 
-    def _infos(self, info: np.ndarray, diverged: np.ndarray, mask: np.ndarray, reset: np.ndarray | None) -> dict:
-        """The info dict of a step or reset from the kernels' info block (``mask``: copies with
-        an entry; ``reset``: copies reset, which get ``params``)."""
-        infos: dict[str, Any] = {
-            "time": info[:, I_TIME], "state": info[:, I_STATE], "reference": info[:, I_REFERENCE],
-            "torque": info[:, I_TORQUE], "d1": info[:, I_D1], "d2": info[:, I_D2], "diverged": diverged,
-        }
-        for key in _INFO_KEYS:
-            infos["_" + key] = mask
+    def _infos(self, info: np.ndarray, masks: dict, reset: np.ndarray | None) -> dict:
+        """The info dict of a step or reset: views of the fields of the kernels' info records,
+        the masks ``masks`` (``"_" + key`` of each), and for the copies ``reset`` their ``params``."""
+        infos: dict[str, Any] = {key: info[key] for key in _INFO_KEYS}
+        infos.update(masks)
         if reset is not None:
             params = np.full(self.num_envs, None, dtype=object)
-            for i in np.flatnonzero(reset):
-                params[i] = self._copy_params(int(i))
-            infos["params"], infos["_params"] = params, reset.copy()
+            if self._random_params and self._configurators is None:
+                for i in np.flatnonzero(reset):
+                    params[i] = self._copy_params(int(i))
+            else:
+                params[reset] = self._params[reset]
+            infos["params"], infos["_params"] = params, reset
         return infos
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
@@ -529,6 +553,7 @@ class FJMVectorEnv(VectorEnv):
         options = dict(options) if options else {}
         mask = reset_mask(options.pop("reset_mask", None), self.num_envs, self._has_reset)
         copies = np.flatnonzero(mask)
+        c = self._copies
         if self._configurators is not None:
             for i in copies:
                 self._load_copy(int(i), seeds[i], options or None)
@@ -537,63 +562,64 @@ class FJMVectorEnv(VectorEnv):
             for i in copies:
                 if seeds[i] is not None:
                     self._rngs[i] = seeding.np_random(seeds[i])[0]  # as gymnasium.Env.reset(seed=...)
-                    self._draw_i[i] = self._draws.shape[1]  # the numbers drawn ahead belong to the old stream
+                    c["draw_i"][i] = self._draws.shape[1]  # the numbers drawn ahead belong to the old stream
             self._prepare_resets(copies)
             if x0 is not None:
-                self._x0[copies] = x0
+                c["x0"][copies] = x0
             if spread is not None:
-                self._x0_spread[copies] = spread
-        n = self.num_envs
+                c["x0_spread"][copies] = spread
         obs = self._obs.copy()  # copies not reset keep their last observation
-        info = np.zeros((n, I_SIZE))
-        bad = _reset_copies(mask, self._x, self._act, self._out, self._k, self._elapsed, self._par, self._base_p, self._dist,
-                            self._n_dist, self._ref, self._n_ref, self._x0, self._x0_spread, self._draws,
-                            self._draw_i, self._noise, self._noise_i, self._b_cache, self._bound, self._noise_std,
-                            self._sensor, self._meas, self._consts, obs, np.zeros(n), info, np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
-        self._x0[copies] = self.config.x0  # the options hold for this reset only
-        self._x0_spread[copies] = self.config.x0_spread
+        info = np.zeros(self.num_envs, dtype=VECTOR_INFO)
+        bad = _reset_copies(mask, c, self._consts, self._dist, self._ref, self._draws, self._noise, obs, info)
+        c["x0"][copies] = self.config.x0  # the options hold for this reset only
+        c["x0_spread"][copies] = self.config.x0_spread
         if bad >= 0:
             self._has_reset = False
-            raise ValueError(f"initial state of copy {bad} lies outside state_bound {self._bound.tolist()}")
+            raise ValueError(f"initial state of copy {bad} lies outside state_bound {list(self.config.state_bound)}")
+        if self._configurators is None and not self._noisy:
+            self._draw_ahead(copies)  # the autoresets of the steps find their numbers drawn
         self._autoreset[mask] = False
+        self._ended = int(self._autoreset.sum())
+        self._noise_used = int((c["noise_i"] >= NOISE_BLOCK).sum()) if self._noisy else 0
         self._has_reset = True
         self._obs = obs
-        return obs, self._infos(info, np.zeros(n, dtype=bool), mask.copy(), mask)
+        masks = {"_" + key: mask.copy() for key in _INFO_KEYS}
+        return obs, self._infos(info, masks, mask.copy())
 
     # -- stepping --------------------------------------------------------------------------------
     def step(self, actions):
-        if not self._has_reset:
-            raise RuntimeError("call reset() before step()")
+        a, autoreset = self._step_actions(actions)
         n = self.num_envs
-        a = actions_to_array(actions, n)  # FJM-v0's rules for each action (types, shapes)
-        skip = self._autoreset
-        resetting = skip.any()
-        if resetting:
-            self._prepare_resets(np.flatnonzero(skip))
-        if self._noisy:  # a copy whose noise block is used up draws the next one, as FJMEnv.step does
-            for i in np.flatnonzero((self._noise_i >= NOISE_BLOCK) & ~skip):
+        reset = None
+        if self._ended:
+            reset = autoreset.copy()  # the kernel overwrites autoreset with this step's episode ends
+            if self._configurators is not None or self._noisy:
+                self._prepare_resets(np.flatnonzero(reset))
+            elif self._random_params:
+                self._params[reset] = None  # made from the drawn row when asked for
+        if self._noise_used:  # a copy whose noise block is used up draws the next one, as FJMEnv.step does
+            for i in np.flatnonzero((self._copies["noise_i"] >= NOISE_BLOCK) & ~autoreset):
                 self._noise[i] = self._rng(int(i)).standard_normal((NOISE_BLOCK, 4))
-                self._noise_i[i] = 0
+                self._copies[i]["noise_i"] = 0
         obs = np.empty((n, self._obs_size))
         rew = np.empty(n)
-        info = np.empty((n, I_SIZE))
+        info = np.empty(n, dtype=VECTOR_INFO)
         terminated = np.empty(n, dtype=bool)
         truncated = np.empty(n, dtype=bool)
-        bad, n_bad = (_step_parallel if self._parallel else _step_serial)(
-            a, skip, self._x, self._act, self._out, self._k, self._elapsed, self._par, self._base_p, self._dist, self._n_dist,
-            self._ref, self._n_ref, self._x0, self._x0_spread, self._draws, self._draw_i, self._noise, self._noise_i,
-            self._b_cache, self._shared, self._scratch, self._bound, self._noise_std, self._sensor, self._meas,
-            self._consts, obs, rew, info,
-            terminated, truncated)
+        bad, n_bad, n_low, ended, noise_used = (_step_parallel if self._parallel else _step_serial)(
+            a, autoreset, self._copies, self._consts, self._dist, self._ref, self._draws, self._noise, self._shared,
+            self._scratch, obs, rew, info, terminated, truncated)
         if bad >= 0:
             raise ValueError(f"actions must be finite, in [-1, 1]; copy {bad} got {a[bad]!r}")
         if n_bad:
             self._has_reset = False
-            raise ValueError(f"the initial state of {n_bad} copies lies outside state_bound {self._bound.tolist()}")
-        infos = self._infos(info, terminated.copy(), self._all, skip if resetting else None)
-        self._autoreset = terminated | truncated
+            raise ValueError(f"the initial state of {n_bad} copies lies outside state_bound "
+                             f"{list(self.config.state_bound)}")
+        if n_low:
+            self._draw_ahead(np.flatnonzero(reset))
+        self._ended, self._noise_used = ended, noise_used
         self._obs = obs
-        return obs, rew, terminated, truncated, infos
+        return obs, rew, terminated, truncated, self._infos(info, self._all_masks, reset)
 
     # -- rendering -------------------------------------------------------------------------------
     def render(self):
@@ -608,8 +634,9 @@ class FJMVectorEnv(VectorEnv):
             from fjm_gym.rendering import FJMRenderer  # pygame is imported only when rendering
 
             self._renderer = FJMRenderer(self.render_mode, self.metadata["render_fps"])
-        x, out = self._x[0], self._out[0]
-        return self._renderer.draw(float(x[0]), float(x[2]), float(out[4]), float(self._k[0] * self.config.dt))
+        first = self._copies[0]
+        return self._renderer.draw(float(first["x"][0]), float(first["x"][2]), float(first["out"][4]),
+                                   float(first["k"] * self.config.dt))
 
     def close_extras(self, **kwargs: Any) -> None:
         if self._renderer is not None:

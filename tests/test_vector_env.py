@@ -12,7 +12,7 @@ import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
-from fjm_gym.vector_env import FJMVectorEnv
+from fjm_gym.vector_env import DRAW_AHEAD, FJMVectorEnv
 
 
 def make_pair(n: int, max_steps: int, **kwargs):
@@ -176,3 +176,28 @@ def test_bad_actions(actions, match):
         env.step(actions)
     with pytest.raises(ValueError, match="seed"):
         env.reset(seed=[1, 2, 3])
+
+
+@pytest.mark.parametrize("parallel", [False, True], ids=["serial", "parallel"])
+def test_compiled_resets_with_random_params_equal_sync_vector_env(parallel):
+    """Drawn load mass, parameters and x(0) at every reset, in the compiled autoresets: more
+    resets per copy (one every 3 steps) than one buffer of drawn numbers holds (DRAW_AHEAD / 10),
+    so the buffer is refilled from each copy's stream in between; on one core and on all."""
+    kwargs = dict(scenario="load-mass", param_spread=0.05, x0_spread=(0.1, 0.0, 0.05, 0.0))
+    vec = FJMVectorEnv(3, max_episode_steps=2, parallel=parallel, **kwargs)
+    _, ref = make_pair(3, 2, **kwargs)
+    assert assert_same_episodes(vec, ref, 5, 3 * 30, 0.5) >= 3 * (DRAW_AHEAD // 10 + 1)
+
+
+def test_info_is_views_of_one_record_array():
+    """The info's per-copy entries are fields of one record array per step (no copies); a
+    later step does not overwrite what an earlier one returned."""
+    env = FJMVectorEnv(2, max_episode_steps=3)
+    env.reset(seed=0)
+    first = env.step(np.zeros(2))
+    kept = {key: np.array(value) for key, value in first[4].items()}
+    for _ in range(4):
+        env.step(np.full(2, 0.5))
+    for key, value in kept.items():
+        np.testing.assert_array_equal(first[4][key], value, err_msg=key)
+    assert first[4]["state"].base is first[4]["time"].base
