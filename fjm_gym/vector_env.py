@@ -12,7 +12,9 @@ import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
-from numba import prange
+from llvmlite import ir
+from numba import prange, types
+from numba.extending import intrinsic
 
 from fjm_gym import EPISODE_STEPS
 from fjm_gym._jit import njit, njit_inline, njit_parallel
@@ -43,8 +45,42 @@ _MAX_SHARED_BYTES = 128 * 2**20
 #: Uniform numbers drawn ahead from each copy's RNG for its resets when noise is off (see
 #: ``FJMVectorEnv``, "Resets"): one vectorised draw per ``DRAW_AHEAD / draws per reset`` resets.
 DRAW_AHEAD = 256
+#: A copy's step prefetches the row of shared time-only terms of the copy this many places ahead
+#: (see :func:`_prefetch_row`).
+PREFETCH_AHEAD = 4
 #: The keys of a step's info (the fields of :data:`fjm_gym.records.VECTOR_INFO`), each with its mask ``"_" + key``.
 _INFO_KEYS = VECTOR_INFO.names
+
+
+@intrinsic
+def _prefetch(typingctx, address):
+    """Ask the CPU to load the cache line at the integer ``address`` (LLVM's ``llvm.prefetch``:
+    a read, kept in all cache levels); a hint only, it changes no number."""
+    def codegen(context, builder, signature, args):
+        byte_pointer, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        prefetch = builder.module.declare_intrinsic(
+            "llvm.prefetch", [byte_pointer], ir.FunctionType(ir.VoidType(), [byte_pointer, i32, i32, i32]))
+        builder.call(prefetch, [builder.inttoptr(args[0], byte_pointer), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+    return types.void(types.intp), codegen
+
+
+@njit_inline
+def _prefetch_row(table, k):
+    """Prefetch the cache lines of row ``k`` of the C-contiguous 2-D float64 ``table``.
+
+    The copies step at their own step index ``k`` (random actions make them reset at different
+    times), so each copy reads a different row of the shared table of time-only terms, ~10 MB
+    for an episode of 10⁵ steps: without a prefetch most rows miss the L2 cache and a copy waits
+    for them (measured: 205 instead of 117 ns per copy step, 1024 copies at random step indices,
+    one core). Prefetched while the copies before it step, the row has arrived when it is read.
+    """
+    start = table.ctypes.data + 8 * k * table.shape[1]
+    last = start + 8 * table.shape[1] - 1
+    line = start - start % 64
+    while line <= last:
+        _prefetch(line)
+        line += 64
 
 
 @njit_inline
@@ -138,16 +174,19 @@ def _step_copies(actions, autoreset, copies, consts, dist, ref, drawn, noise, sh
     set to whether copy ``i``'s episode ended at this step (each copy reads and writes only its
     own entry).
 
+    :param actions: one float64 action per copy (read for the copies stepped).
+    :param autoreset: bool per copy: reset it instead of stepping it; overwritten as said above.
     :param copies: the copies' records (:data:`fjm_gym.records.VECTOR_COPY`), advanced in place.
     :param consts: one :data:`fjm_gym.records.VECTOR_CONSTANTS` record.
     :param dist, ref: the copies' disturbance and reference tables ``(n, rows, 5)``, ``(n, rows, 4)``.
     :param drawn: each copy's uniform numbers for its resets; ``noise`` its noise block.
     :param shared, scratch: the shared time-only terms, one row per step; a row per copy.
-    :param obs, rew, info, terminated, truncated: outputs, one entry per copy (``info``: :data:`fjm_gym.records.VECTOR_INFO`).
+    :param obs, rew, info, terminated, truncated: outputs, one entry per copy (``info``:
+        :data:`fjm_gym.records.VECTOR_INFO` records).
 
     The tables' rows are borrowed views (:mod:`fjm_gym._views`): numba counts references to
     array arguments and slices with atomic operations, which per copy would cost more than its
-    RK4 step (records and their fields carry no reference). Compiled twice below, for one core
+    RK4 step (a record and its array fields are plain pointers into their array, without one). Compiled twice below, for one core
     (``prange`` is then ``range``) and for all cores.
 
     Returns ``(first copy whose action is not finite or −1, copies whose reset failed, copies
@@ -164,6 +203,10 @@ def _step_copies(actions, autoreset, copies, consts, dist, ref, drawn, noise, sh
     n_noise_used = 0
     for i in prange(n):
         g = consts[0]
+        if i + PREFETCH_AHEAD < n:
+            k_ahead = copies[i + PREFETCH_AHEAD].k
+            if k_ahead < g.n_shared:
+                _prefetch_row(shared, k_ahead)
         c = copies[i]
         dist_i = borrow_block(dist, i, c.n_dist)
         ref_i = borrow_block(ref, i, c.n_ref)
@@ -314,9 +357,10 @@ class FJMVectorEnv(NativeVectorEnv):
     (``load_mass_ratio``, ``param_spread``), ``x(0)`` (``x0_spread``) and the first block of
     measurement noise. The resets run in the compiled call with the steps (the autoresets) or in
     one compiled call (``reset``), and take their uniform numbers from a per-copy buffer of the
-    RNG's stream drawn ahead in one vectorised call (``DRAW_AHEAD`` numbers; when noise is on,
-    exactly those of the next reset, drawn just before it together with its noise block, so that
-    the stream order stays FJMEnv's). A randomised disturbance or reference (the ``randomized``
+    RNG's stream drawn ahead in one vectorised call (``DRAW_AHEAD`` numbers, refilled right after
+    the reset that leaves less than one reset's worth, so an autoreset needs no Python; when noise
+    is on, exactly those of the next reset, drawn just before it together with its noise block,
+    so that the stream order stays FJMEnv's). A randomised disturbance or reference (the ``randomized``
     scenario) is drawn by Python code, so with one each copy keeps an ``FJMEnv`` that does its
     resets in Python, as before.
 
@@ -345,7 +389,15 @@ class FJMVectorEnv(NativeVectorEnv):
     ``state`` ``(num_envs, 4)``, ``reference`` ``(num_envs, 5)``, ``torque`` (N·m), ``d1``,
     ``d2``, ``diverged``; after a reset also ``params`` (an object array of
     :class:`fjm_gym.params.FJMParams`, None for the copies not reset, mask ``_params``). The
-    masks of the keys every step has are one shared read-only array.
+    per-copy entries are views of the fields of one record array per step
+    (:data:`fjm_gym.records.VECTOR_INFO`), never overwritten by a later step; the masks of the
+    keys every step has are one shared read-only array.
+
+    ## State
+
+    Each copy's episode is one record of :data:`fjm_gym.records.VECTOR_COPY` (state, actuator,
+    true values, plant parameters, step counters), the constants all copies share one record of
+    :data:`fjm_gym.records.VECTOR_CONSTANTS`; the kernels read them by name.
 
     ## Rendering
 
@@ -583,8 +635,8 @@ class FJMVectorEnv(NativeVectorEnv):
         self._noise_used = int((c["noise_i"] >= NOISE_BLOCK).sum()) if self._noisy else 0
         self._has_reset = True
         self._obs = obs
-        masks = {"_" + key: mask.copy() for key in _INFO_KEYS}
-        return obs, self._infos(info, masks, mask.copy())
+        entries = mask.copy()
+        return obs, self._infos(info, {"_" + key: entries for key in _INFO_KEYS}, mask.copy())
 
     # -- stepping --------------------------------------------------------------------------------
     def step(self, actions):
