@@ -586,12 +586,13 @@ class FJMVectorEnv(NativeVectorEnv):
         infos: dict[str, Any] = {key: info[key] for key in _INFO_KEYS}
         infos.update(masks)
         if reset is not None:
-            params = np.full(self.num_envs, None, dtype=object)
+            params = np.empty(self.num_envs, dtype=object)  # None everywhere (faster than np.full)
+            copies = np.flatnonzero(reset)
             if self._random_params and self._configurators is None:
-                for i in np.flatnonzero(reset):
+                for i in copies:
                     params[i] = self._copy_params(int(i))
             else:
-                params[reset] = self._params[reset]
+                params[copies] = self._params[copies]
             infos["params"], infos["_params"] = params, reset
         return infos
 
