@@ -186,7 +186,9 @@ def _step_copies(actions, autoreset, copies, consts, dist, ref, drawn, noise, sh
 
     The tables' rows are borrowed views (:mod:`fjm_gym._views`): numba counts references to
     array arguments and slices with atomic operations, which per copy would cost more than its
-    RK4 step (a record and its array fields are plain pointers into their array, without one). Compiled twice below, for one core
+    RK4 step (a record and its array fields are plain pointers into their array, without one).
+    Each copy first prefetches the row of shared time-only terms of the copy
+    :data:`PREFETCH_AHEAD` places on (:func:`_prefetch_row`). Compiled twice below, for one core
     (``prange`` is then ``range``) and for all cores.
 
     Returns ``(first copy whose action is not finite or −1, copies whose reset failed, copies
