@@ -29,7 +29,7 @@ from fjm_gym.params import FJMParams
 from fjm_gym.records import VECTOR_CONSTANTS, VECTOR_COPY, VECTOR_INFO
 from fjm_gym.references import is_random_reference
 from fjm_gym.scenarios import FJMConfig
-from fjm_gym.step_kernel import NOISE_BLOCK, OUT_D1, OUT_D2, OUT_REWARD, fjm_step, observation, observe
+from fjm_gym.step_kernel import NOISE_BLOCK, fjm_step, observation, observe
 
 __all__ = ["FJMVectorEnv", "MAX_NUM_ENVS", "NativeVectorEnv", "check_vector_arguments", "copy_seeds", "reset_mask",
            "serial_and_parallel"]
@@ -85,15 +85,16 @@ def _prefetch_row(table, k):
 
 @njit_inline
 def _write_info(inf, out, time, torque, diverged):
-    """Copy ``i``'s info record ``inf`` from its true values ``out`` at ``time``."""
+    """A copy's info record ``inf`` from its true values ``out`` (a :data:`fjm_gym.records.TRUE_VALUES`
+    record) at ``time``."""
     inf.time = time
     for m in range(4):
-        inf.state[m] = out[m]
+        inf.state[m] = out.x[m]
     for m in range(5):
-        inf.reference[m] = out[4 + m]
+        inf.reference[m] = out.ref[m]
     inf.torque = torque
-    inf.d1 = out[OUT_D1]
-    inf.d2 = out[OUT_D2]
+    inf.d1 = out.d1
+    inf.d2 = out.d2
     inf.diverged = diverged
 
 
@@ -113,7 +114,8 @@ def _reset_copy(c, g, drawn, dist, ref, noise, obs):
     Returns False if ``x(0)`` lies outside the bounds (the copy is then not usable: the caller
     raises ``ValueError``, as ``FJMEnv.reset`` does).
     """
-    p = c.p
+    plant = c.plant
+    p = plant.p
     x = c.x
     if g.draw_resets:
         j = c.draw_i
@@ -132,20 +134,19 @@ def _reset_copy(c, g, drawn, dist, ref, noise, obs):
             for m in range(1, 5):
                 p[m + 1] = p[m + 1] * (lo + (hi - lo) * drawn[j + m])
             j += 5
-        c.w2_in = p[P_J] if g.w2_in_is_j else p[P_I]
+        plant.w2_in = p[P_J] if g.w2_in_is_j else p[P_I]
         c.draw_i = j + 4
         for m in range(4):
             x[m] = c.x0[m] + (-1.0 + 2.0 * drawn[j + m]) * c.x0_spread[m]
-            if not abs(x[m]) < g.bound[m]:
+            if not abs(x[m]) < plant.bound[m]:
                 return False
     reset_actuator(c.act)  # the motor starts without torque
     c.k = 0
     c.elapsed = 0
-    out = c.out
-    observe(0.0, x, p, c.w2_in, dist, c.dist_scale, ref, out)
-    c.b1, c.b2 = disturbance_state_part(x[1], x[3], dist, c.dist_scale)  # the first step's first RK4 stage
-    observation(out, noise, 0, g.noisy, g.noise_std, g.bound, g.sensor, c.meas, obs)
-    c.noise_i = 1 if g.noisy else 0
+    observe(plant, 0.0, x, dist, ref, c.out)
+    c.b1, c.b2 = disturbance_state_part(x[1], x[3], dist, plant.dist_scale)  # the first step's first RK4 stage
+    observation(g.sensor, plant.bound, c.out, noise, 0, c.meas, obs)
+    c.noise_i = 1 if g.sensor.noisy else 0
     return True
 
 
@@ -228,22 +229,20 @@ def _step_copies(actions, autoreset, copies, consts, dist, ref, drawn, noise, sh
                 row = borrow_row(shared, ki)
             else:
                 row = borrow_row(scratch, i)
-                step_time_terms(ki, g.dt, g.n_sub, dist_i, ref_i, row)
-            diverged, u, b1, b2 = fjm_step(c.x, actions[i], g.u_max, c.act, g.dt, g.n_sub, c.p, c.w2_in, dist_i,
-                                           c.dist_scale, row, c.b1, c.b2, g.bound, g.effort_weight, noise_i,
-                                           c.noise_i, g.noisy, g.noise_std, g.sensor, c.out, c.meas,
-                                           borrow_row(obs, i))
+                step_time_terms(ki, c.plant.dt, c.plant.n_sub, dist_i, ref_i, row)
+            diverged, u, b1, b2 = fjm_step(c.plant, g.sensor, c.x, actions[i], c.act, dist_i, row, c.b1, c.b2,
+                                           noise_i, c.noise_i, c.out, c.meas, borrow_row(obs, i))
             c.b1 = b1  # the next step's first RK4 stage is at the new state
             c.b2 = b2
             if not diverged:
                 c.k = ki + 1
-            if g.noisy:
+            if g.sensor.noisy:
                 c.noise_i += 1
                 if c.noise_i >= noise.shape[1]:
                     n_noise_used += 1
             c.elapsed += 1
-            rew[i] = c.out[OUT_REWARD]
-            time = c.k * g.dt
+            rew[i] = c.out.reward
+            time = c.k * c.plant.dt
             ended = g.max_steps >= 0 and c.elapsed >= g.max_steps
         _write_info(info[i], c.out, time, u, diverged)
         terminated[i] = diverged
@@ -449,8 +448,7 @@ class FJMVectorEnv(NativeVectorEnv):
 
         ki = first.kernel_inputs()
         self._obs_size = self.single_observation_space.shape[0]
-        noise_std = np.array(cfg.noise_std, dtype=np.float64)
-        self._noisy = bool(np.any(noise_std > 0))
+        self._noisy = bool(ki["sensor"]["noisy"][0])
         n_sub = int(cfg.substeps)
         width = time_terms_width(n_sub)
         n_shared = min(self.max_episode_steps or EPISODE_STEPS, _MAX_SHARED_STEPS,
@@ -464,23 +462,19 @@ class FJMVectorEnv(NativeVectorEnv):
         self._draws_per_reset = int(random_mass) + (5 if spread > 0 else 0) + 4
         self._consts = np.zeros(1, dtype=VECTOR_CONSTANTS)
         g = self._consts[0]
-        g["dt"], g["u_max"], g["effort_weight"], g["n_sub"], g["n_shared"] = (
-            cfg.dt, cfg.u_max, cfg.effort_weight, n_sub, n_shared)
+        g["sensor"] = ki["sensor"][0]  # what is measured (fjm_gym.sensors)
+        g["n_shared"] = n_shared
         g["max_steps"] = -1 if self.max_episode_steps is None else self.max_episode_steps
-        g["noisy"], g["draw_resets"], g["draws_per_reset"] = self._noisy, not random_tables, self._draws_per_reset
+        g["draw_resets"], g["draws_per_reset"] = not random_tables, self._draws_per_reset
         g["random_mass"], g["param_spread"], g["w2_in_is_j"] = random_mass, spread, cfg.d2_reading == "physical"
         if random_mass:
             g["ratio_lo"], g["ratio_hi"] = cfg.load_mass_ratio
         g["base_p"] = cfg.params.as_array()  # the true plant before the randomisation
-        g["bound"] = cfg.state_bound
-        g["noise_std"] = noise_std
-        g["sensor"] = ki["sensor"]  # what is measured (fjm_gym.sensors)
 
         # The copies' episodes, one record each, advanced in place by the kernels.
         self._copies = np.zeros(n, dtype=VECTOR_COPY)
         c = self._copies
-        c["act"] = ki["act"]
-        c["p"], c["w2_in"], c["dist_scale"] = ki["p"], ki["w2_in"], ki["dist_scale"]
+        c["plant"], c["act"] = ki["plant"][0], ki["act"][0]
         c["x0"], c["x0_spread"] = cfg.x0, cfg.x0_spread
         c["n_dist"], c["n_ref"] = ki["dist_terms"].shape[0], ki["ref_terms"].shape[0]
         self._dist = np.zeros((n, max(1, ki["dist_terms"].shape[0]), 5))
@@ -530,7 +524,7 @@ class FJMVectorEnv(NativeVectorEnv):
         self._ref[i, :ref.shape[0]] = ref
         c = self._copies[i]
         c["n_dist"], c["n_ref"] = dist.shape[0], ref.shape[0]
-        c["x"], c["p"], c["w2_in"], c["dist_scale"] = ki["x"], ki["p"], ki["w2_in"], ki["dist_scale"]
+        c["x"], c["plant"] = ki["x"], ki["plant"][0]
         if self._noisy:
             self._noise[i] = env.draw_noise(NOISE_BLOCK)  # row 0 is the reset observation's
         self._params[i] = info["params"]
@@ -579,7 +573,7 @@ class FJMVectorEnv(NativeVectorEnv):
 
     def _copy_params(self, i: int) -> FJMParams:
         if self._params[i] is None:
-            self._params[i] = FJMParams(*self._copies[i]["p"].tolist())
+            self._params[i] = FJMParams(*self._copies[i]["plant"]["p"].tolist())
         return self._params[i]
 
     def _infos(self, info: np.ndarray, masks: dict, reset: np.ndarray | None) -> dict:
@@ -690,7 +684,7 @@ class FJMVectorEnv(NativeVectorEnv):
 
             self._renderer = FJMRenderer(self.render_mode, self.metadata["render_fps"])
         first = self._copies[0]
-        return self._renderer.draw(float(first["x"][0]), float(first["x"][2]), float(first["out"][4]),
+        return self._renderer.draw(float(first["x"][0]), float(first["x"][2]), float(first["out"]["ref"][0]),
                                    float(first["k"] * self.config.dt))
 
     def close_extras(self, **kwargs: Any) -> None:
