@@ -22,7 +22,7 @@ from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.metrics import PAPER_DEFINITIONS
 from fjm_agents.policy import ReferencePolicy
 from fjm_agents.residual_channels import CHANNEL_NONE
-from fjm_agents.signals import N_SIGNALS, SIGNALS
+from fjm_agents.records import SIGNALS, new_signals
 from fjm_gym._jit import njit
 from fjm_gym._views import borrow, borrow_matrix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
@@ -66,8 +66,9 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
                     res_channel, res_target, res_filt_coef, res_k1, res_k1_limit):
     """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
 
-    :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``s`` its state,
-        ``c`` its constants, ``u_max`` its torque of action 1.
+    :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``s`` an array of
+        its one state record (advanced), ``c`` of its constants record (:mod:`fjm_agents.records`:
+        ``policy.new_state(1)``, ``policy.constants``), ``u_max`` its torque of action 1.
     :param plant, sensor, act: the env's records, arrays of length 1 (:data:`fjm_gym.records.PLANT`,
         :data:`~fjm_gym.records.SENSOR`, :data:`~fjm_gym.records.ACTUATOR`:
         :meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``act`` is advanced.
@@ -85,8 +86,8 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
         ``j·rec_every·dt``: into ``rec_x`` the true state, ``rec_ref`` the reference, ``rec_d``
         the true ``(d1, d2)``, ``rec_u`` the torque the plant received from then (the period's
         mean; NaN at a step that diverged), and with ``rec_signals`` also ``rec_meas`` the
-        measurement and ``rec_sig`` the controller's
-        signals of that step.
+        measurement and ``rec_sig`` (records of :data:`fjm_agents.records.SIGNALS_DTYPE`) the
+        controller's signals of that step.
     :param res_channel: a learned residual replayed into the controller exactly as FJMResidual-v0
         applies it (:func:`fjm_agents.residual_channels.residual_inputs`, with ``res_filt_coef``,
         ``res_k1``, ``res_k1_limit``): ``CHANNEL_NONE`` (-1) none, else the channel;
@@ -97,8 +98,9 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
     when a controller output that is not finite made the state non-finite; the env would
     refuse such an action with a ValueError).
     """
-    # The records (fjm_gym.records) and their nested fields carry no reference count.
+    # The records (fjm_gym.records, fjm_agents.records) and their nested fields carry no reference count.
     plant, sensor, act, out, meas = plant[0], sensor[0], act[0], out[0], meas[0]
+    s, c = s[0], c[0]
     dt = plant.dt
     n_sub = plant.n_sub
     scratch = borrow(work)  # the time-only terms of a step
@@ -106,7 +108,7 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
     # same numbers, without counting references in the loop. Needed: a 10 s RBCFC episode takes
     # 197 ns per step with them, 477 ns with plain arrays and slices (CPU time, medians of 5 on two
     # loaded cores; `python benchmarks/bench_core.py`, figure 4).
-    s, c, x, noise = borrow(s), borrow(c), borrow(x), borrow_matrix(noise)
+    x, noise = borrow(x), borrow_matrix(noise)
     dist_terms, ref_terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms)
     observe(plant, 0.0, x, dist_terms, ref_terms, out)
     oref = out.ref
@@ -172,8 +174,7 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
                 mx = meas.x
                 for i in range(4):
                     rec_meas[r, i] = mx[i]
-                for i in range(N_SIGNALS):
-                    rec_sig[r, i] = s[i]
+                rec_sig[r] = s.sig
         if diverged:  # the last finite state stays (as env.step)
             done = k
             break
@@ -253,24 +254,25 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     base.reset(seed=seed, options=options)
     k = base.kernel_inputs()
     noise = np.ascontiguousarray(base.draw_noise(n_steps + 1))
-    s = policy.new_state(1)[0]
+    s = policy.new_state(1)
     m = n_steps + 1
     rec_x, rec_ref, rec_d = np.zeros((m, 4)), np.zeros((m, 5)), np.zeros((m, 2))
-    rec_meas, rec_u, rec_sig = np.zeros((m, 4)), np.zeros(m), np.zeros((m, N_SIGNALS))
+    rec_meas, rec_u, rec_sig = np.zeros((m, 4)), np.zeros(m), new_signals(m)
     c = np.ascontiguousarray
     defs = PAPER_DEFINITIONS
-    done = run_closed_loop(KIND_IDS[policy.kind], s, c(policy.constants), policy.u_max, k["plant"], k["sensor"],
+    done = run_closed_loop(KIND_IDS[policy.kind], s, policy.constants, policy.u_max, k["plant"], k["sensor"],
                            k["act"], k["x"], c(k["dist_terms"]), c(k["ref_terms"]), noise, _NO_TERMS, n_steps,
                            defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction,
                            np.empty(len(METRICS)), np.zeros(work_size(k["substeps"])), *new_step_values(), 1, True,
                            rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig, CHANNEL_NONE, _NO_RESIDUAL, 1.0, 0.0, math.inf)
     # What diverged: the controller (a non-finite torque, which predict() would raise as
     # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.
-    diverged_in = None if done == n_steps else ("controller" if not np.all(np.isfinite(s[:N_SIGNALS])) else "plant")
+    finite = all(math.isfinite(s[0]["sig"][name]) for name in SIGNALS)
+    diverged_in = None if done == n_steps else ("controller" if not finite else "plant")
     m = done + 1
     t = np.arange(m) * k["dt"]
     return Trajectory(
         controller=policy.kind, t=t, x=rec_x[:m], ref=rec_ref[:m], d=rec_d[:m], meas=rec_meas[:done],
-        u=rec_u[:done], signals={name: rec_sig[:done, i] for i, name in enumerate(SIGNALS)},
+        u=rec_u[:done], signals={name: rec_sig[name][:done] for name in SIGNALS},
         diverged=done < n_steps, info={"params": base.true_params, "seed": seed, "diverged_in": diverged_in},
     )

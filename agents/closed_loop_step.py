@@ -15,7 +15,6 @@ import math
 
 from fjm_agents.controller_kernels import RBCFC_ID, controller_act_sin
 from fjm_agents.residual_channels import residual_inputs
-from fjm_agents.signals import SIG_ACTION
 from fjm_gym._jit import njit_inline
 from fjm_gym.step_kernel import measure, plant_period
 
@@ -63,5 +62,5 @@ def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise,
                                                      res_k1_limit, mx[0] - mref[0])
     # meas.x and meas.ref are views of the record's memory, without reference counting
     controller_act_sin(kind, s, c, mx, sin_m, mref, a1_res, u_res, u_max)
-    diverged, _, u, b1, b2 = plant_period(plant, x, s[SIG_ACTION], act, dist_terms, row, sin_q, b1_0, b2_0, out)
+    diverged, _, u, b1, b2 = plant_period(plant, x, s.sig.action, act, dist_terms, row, sin_q, b1_0, b2_0, out)
     return diverged, u, res_applied, b1, b2

@@ -246,7 +246,7 @@ class FJMResidualEnv(gym.Env):
 
         from fjm_agents import make_policy
         from fjm_agents.controller_kernels import KIND_IDS
-        from fjm_agents.signals import new_state
+        from fjm_agents.records import new_constants, new_state
 
         self._new_state = new_state
         self._kind = KIND_IDS[base]
@@ -254,7 +254,7 @@ class FJMResidualEnv(gym.Env):
             if base_kwargs:
                 raise ValueError("base_kwargs must be empty with base='none'")
             self.base_policy = None
-            self._c = np.zeros(1)
+            self._c = new_constants()
         else:
             if base_kwargs is not None and not isinstance(base_kwargs, Mapping):
                 raise TypeError(f"base_kwargs must be a dict of the {base} controller's keywords or None, got {base_kwargs!r}")
@@ -280,7 +280,7 @@ class FJMResidualEnv(gym.Env):
         self.reward_range = (self.divergence_reward, top)
         self._out = np.zeros(1, TRUE_VALUES)  # the true values at the current state (fjm_gym.records)
         self._meas = np.zeros(1, MEASUREMENT)  # the last measurement
-        self._s = new_state(1)[0]
+        self._s = new_state(1)
         self._k = 0
         self._prev_action = 0.0
         self._d_prev = np.zeros(2)
@@ -355,7 +355,7 @@ class FJMResidualEnv(gym.Env):
         self._plant = ki["plant"]
         self._tables = (ki["dist_terms"], ki["ref_terms"])
         self._new_noise_ring()
-        self._s = self._new_state(1)[0]
+        self._s = self._new_state(1)
         self._k = 0
         self._prev_action = 0.0
         self._filt[0] = 0.0
@@ -373,9 +373,7 @@ class FJMResidualEnv(gym.Env):
                 n -= done
                 if diverged:
                     raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
-        from fjm_agents.signals import SIG_D1, SIG_D2
-
-        self._d_prev[:] = self._s[SIG_D1], self._s[SIG_D2]
+        self._d_prev[:] = self._s[0]["sig"]["d1_hat"], self._s[0]["sig"]["d2_hat"]
         if self.reward_baseline == "base":  # the shadow base-only run starts from this state
             self._shadow = [self._s.copy(), self._x.copy(), self._out.copy(), self._meas.copy(), self._d_prev.copy(),
                             np.zeros_like(self._obs64), self._act.copy()]
@@ -433,7 +431,7 @@ class FJMResidualEnv(gym.Env):
         obs = self._agent_observation()
         info = {
             "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[0]["e1"]),
-            "torque": float(self._s[1]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
+            "torque": float(self._s[0]["sig"]["torque"]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
             "diverged": diverged,
         }
         if self.render_mode == "human":

@@ -62,7 +62,7 @@ def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n
             a = 1.0
         res = a * scale
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, s[i], c, consts[R_U_MAX], plant[i:i + 1], sensor, act[i:i + 1], x[i], k[i], dist[i, :n_dist[i]],
+            kind, s[i:i + 1], c, consts[R_U_MAX], plant[i:i + 1], sensor, act[i:i + 1], x[i], k[i], dist[i, :n_dist[i]],
             ref[i, :n_ref[i]], noise[i], n, channel, res, filt[i], consts[R_FILT_COEF], consts[R_K1], consts[R_K1_LIMIT],
             out[i:i + 1], meas[i:i + 1], d_prev[i], a, scale, obs64[i])
         k[i] += done
@@ -98,7 +98,7 @@ def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n
         info[i, I_E1_RMS] = e_rms
         info[i, I_E1_MAX] = max_e
         info[i, I_E1] = out[i].e1
-        info[i, I_TORQUE] = s[i, 1]
+        info[i, I_TORQUE] = s[i].sig.torque
         info[i, I_TORQUE_RMS] = math.sqrt(sum_u2 / max(done, 1))
         info[i, I_RESIDUAL] = res
         elapsed[i] += 1
@@ -216,7 +216,7 @@ class FJMResidualVectorEnv(VectorEnv):
         dist, ref = env._tables
         self._sensor = env._sensor.copy()
         self._arrays = {
-            "s": np.zeros((n, env._s.shape[0])), "act": np.zeros(n, ACTUATOR), "x": np.zeros((n, 4)),
+            "s": np.zeros(n, env._s.dtype), "act": np.zeros(n, ACTUATOR), "x": np.zeros((n, 4)),
             "k": np.zeros(n, dtype=np.int64),
             "elapsed": np.zeros(n, dtype=np.int64), "plant": np.zeros(n, PLANT),
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "n_dist": np.zeros(n, dtype=np.int64),

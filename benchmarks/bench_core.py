@@ -117,7 +117,7 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
     defs = PAPER_DEFINITIONS
 
     def run():
-        kernel(KIND_IDS["rbcfc"], policy.new_state(1)[0], policy.constants, policy.u_max, k["plant"], k["sensor"],
+        kernel(KIND_IDS["rbcfc"], policy.new_state(1), policy.constants, policy.u_max, k["plant"], k["sensor"],
                k["act"].copy(), k["x"].copy(), k["dist_terms"], k["ref_terms"], none2, table, n, defs.mse_window[0],
                defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
                np.zeros(work_size(k["substeps"])), *new_step_values(), 0, False, none2, none2,
@@ -263,7 +263,7 @@ def bench_views(args: Args) -> None:
 
     source = textwrap.dedent(inspect.getsource(closed_loop.run_closed_loop.py_func)).replace("@njit\n", "")
     plain = "\n".join(line for line in source.splitlines()
-                      if not line.lstrip().startswith(("s, c, x, noise =", "dist_terms, ref_terms =")))
+                      if not line.lstrip().startswith(("x, noise =", "dist_terms, ref_terms =")))
     for borrowed, array in (("borrow(work)", "work"),
                             ("borrow_row(terms, k)", "terms[k]")):
         plain = plain.replace(borrowed, array)
