@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from fjm_gym.dynamics import time_terms_width
 from fjm_gym.env import FJMEnv, action_to_float
 from fjm_agents.residual_kernel import (
     CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step, residual_observation,
@@ -322,7 +323,8 @@ class FJMResidualEnv(gym.Env):
         else:
             channel, filt, coef = self._channel, self._filt, self.action_filter_coef
         result = residual_agent_step(self._kind, self._s, self._c, self._u_max, self._act, self._x, self._k,
-                                     *self._plant, self._noise, self._noise_std, self._sensor, n, channel, target, filt,
+                                     *self._plant, self._noise, self._noise_std, self._sensor, self._no_terms,
+                                     self._scratch, n, channel, target, filt,
                                      coef, self._k1, self.k1_scale_limit, self._out, self._meas, self._d_prev, prev_action,
                                      self.residual_scale, self._obs64)
         self._k += result[0]
@@ -354,6 +356,9 @@ class FJMResidualEnv(gym.Env):
         self._plant = (ki["p"], ki["w2_in"], ki["dist_terms"], ki["dist_scale"], ki["ref_terms"], ki["bound"], ki["dt"],
                        ki["substeps"])
         self._new_noise_ring()
+        width = time_terms_width(ki["substeps"])
+        self._no_terms = np.zeros((0, width))  # no shared time-only terms: each control step computes its own ...
+        self._scratch = np.zeros(width)  # ... here
         self._s = self._new_state(1)[0]
         self._k = 0
         self._prev_action = 0.0
@@ -399,7 +404,8 @@ class FJMResidualEnv(gym.Env):
             return None
         s, x, out, meas, d_prev, obs, act = self._shadow
         done, diverged, sum_e2, _, sum_u2 = residual_agent_step(
-            self._kind, s, self._c, self._u_max, act, x, k0, *self._plant, self._noise, self._noise_std, self._sensor, n,
+            self._kind, s, self._c, self._u_max, act, x, k0, *self._plant, self._noise, self._noise_std, self._sensor,
+            self._no_terms, self._scratch, n,
             CHANNEL_ALPHA1, 0.0, np.zeros(1), 1.0, 0.0, math.inf, out, meas, d_prev, 0.0, 1.0, obs)
         if diverged:
             self._shadow = None

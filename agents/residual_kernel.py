@@ -9,49 +9,65 @@ import numpy as np
 from fjm_agents.closed_loop_step import closed_loop_step
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_inputs
 from fjm_agents.signals import SIG_D1, SIG_D2, SIG_U_CMD, SIG_X2_HAT, SIG_X4_HAT
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit, njit_inline
+from fjm_gym._views import borrow, borrow_matrix, borrow_row, borrow_span
 from fjm_gym.disturbances import disturbance_state_part
-from fjm_gym.dynamics import step_time_terms, time_terms_width
+from fjm_gym.dynamics import step_time_terms
 from fjm_gym.step_kernel import OUT_E1
 
 __all__ = ["CHANNEL_ALPHA1", "CHANNEL_TORQUE", "CHANNEL_K1_SCALE", "residual_inputs", "residual_control_steps",
            "residual_observation", "residual_agent_step"]
 
 
-@njit
+@njit_inline
 def residual_control_steps(kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt,
-                           n_sub, noise, noise_std, sensor, n, channel, target, filt, filt_coef, k1, k1_limit, out, meas):
+                           n_sub, noise, noise_std, sensor, terms, scratch, n, channel, target, filt, filt_coef, k1,
+                           k1_limit, out, meas):
     """Run ``n`` control steps from step ``k0`` with the agent's residual ``target`` held.
 
     ``act`` is the env's actuator vector (:mod:`fjm_gym.actuator`), advanced like the state ``x``.
     ``out`` holds the env's observation buffer at step ``k0`` (true state, reference, ...) and is
     advanced; ``meas`` (9 entries) receives the last observation (measured state, reference). ``noise`` is a ring
     buffer: step ``k`` reads row ``k % len(noise)``, which must hold row ``k`` of the env's noise stream (the
-    caller keeps the table bounded that way); ``sensor`` the sensor constants (:mod:`fjm_gym.sensors`). ``filt[0]`` is the applied action, advanced at every
+    caller keeps the table bounded that way); ``sensor`` the sensor constants (:mod:`fjm_gym.sensors`).
+    ``terms`` holds the time-only terms of steps ``0 … len(terms) − 1``
+    (:func:`fjm_gym.dynamics.fill_time_terms`, shared by the vector env's copies; zero rows: none),
+    later steps compute theirs into ``scratch`` (:func:`fjm_gym.dynamics.time_terms_width` floats):
+    the same kernel with the same arguments, so the same numbers. ``filt[0]`` is the applied action, advanced at every
     control step by :func:`fjm_agents.residual_channels.residual_inputs` with ``channel, filt_coef, k1, k1_limit``.
     Each step is the one closed-loop step (:func:`fjm_agents.closed_loop_step.closed_loop_step`), i.e. exactly
     ``env.step(base.predict(obs))`` of FJM-v0 (same kernels, same noise row ``k``), with the
     residual entering the base controller. Returns ``(steps done, diverged, Σ e1², max |e1|, Σ u²)``
     over the true ``e1`` and the torque the plant received at each step.
+
+    Inlined into :func:`residual_agent_step`, which hands it borrowed views (:mod:`fjm_gym._views`).
     """
     sum_e2 = 0.0
     max_e = 0.0
     sum_u2 = 0.0
-    row = np.empty(time_terms_width(n_sub))
+    n_shared = terms.shape[0]
+    n_noise = noise.shape[0]
+    applied = filt[0]
     b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
     for j in range(n):
         k = k0 + j
-        step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
-        diverged, u, filt[0], b1, b2 = closed_loop_step(
-            kind, s, c, u_max, act, x, out, meas, noise, k % noise.shape[0], True, noise_std, bound, sensor,
-            channel, target, filt[0], filt_coef, k1, k1_limit, dt, n_sub, p, w2_in, dist_terms, dist_scale, row, b1, b2)
+        if k < n_shared:
+            row = borrow_row(terms, k)
+        else:
+            row = scratch
+            step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
+        diverged, u, applied, b1, b2 = closed_loop_step(
+            kind, s, c, u_max, act, x, out, meas, noise, k % n_noise, True, noise_std, bound, sensor,
+            channel, target, applied, filt_coef, k1, k1_limit, dt, n_sub, p, w2_in, dist_terms, dist_scale, row, b1, b2)
         if diverged:
+            filt[0] = applied
             return j, True, sum_e2, max_e, sum_u2
         sum_u2 += u * u
         e1 = out[OUT_E1]
         sum_e2 += e1 * e1
         if abs(e1) > max_e:
             max_e = abs(e1)
+    filt[0] = applied
     return n, False, sum_e2, max_e, sum_u2
 
 
@@ -95,16 +111,25 @@ def residual_observation(meas, ref, s, d_prev, prev_action, obs):
 
 @njit
 def residual_agent_step(kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub,
-                        noise, noise_std, sensor, n, channel, target, filt, filt_coef, k1, k1_limit, out, meas, d_prev,
-                        prev_action, action_scale, obs):
+                        noise, noise_std, sensor, terms, scratch, n, channel, target, filt, filt_coef, k1, k1_limit, out,
+                        meas, d_prev, prev_action, action_scale, obs):
     """One agent step in one call: :func:`residual_control_steps` then :func:`residual_observation`.
 
     The observation's "previous action" is ``prev_action`` when the action is held
     (``filt_coef`` 1), else the applied action at the step's end, ``filt[0] / action_scale``.
+    Every array must be C-contiguous: the control steps read borrowed views of them
+    (:mod:`fjm_gym._views`; an array passed around the loop unborrowed costs reference counting at
+    every control step: 370 ns per control step of FJMResidual-v0's vector env at 64 copies with plain
+    arrays and a time-terms row computed at each step, TODO ns with views and the shared table,
+    ``python benchmarks/bench_residual_vector.py``).
     """
+    s, c, act, x, p, bound = borrow(s), borrow(c), borrow(act), borrow(x), borrow(p), borrow(bound)
+    noise, noise_std, sensor = borrow_matrix(noise), borrow(noise_std), borrow(sensor)
+    dist_terms, ref_terms, terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms), borrow_matrix(terms)
+    scratch, filt, out, meas = borrow(scratch), borrow(filt), borrow(out), borrow(meas)
     done, diverged, sum_e2, max_e, sum_u2 = residual_control_steps(
-        kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub, noise, noise_std, sensor,
-        n, channel, target, filt, filt_coef, k1, k1_limit, out, meas)
+        kind, s, c, u_max, act, x, k0, p, w2_in, dist_terms, dist_scale, ref_terms, bound, dt, n_sub, noise, noise_std,
+        sensor, terms, scratch, n, channel, target, filt, filt_coef, k1, k1_limit, out, meas)
     shown = prev_action if filt_coef == 1.0 else filt[0] / action_scale
-    residual_observation(meas, out[4:9], s, d_prev, shown, obs)
+    residual_observation(meas, borrow_span(out, 4, 5), s, borrow(d_prev), shown, borrow(obs))
     return done, diverged, sum_e2, max_e, sum_u2

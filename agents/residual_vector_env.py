@@ -17,7 +17,13 @@ from fjm_agents.residual_kernel import residual_agent_step
 from fjm_gym import EPISODE_STEPS
 from fjm_gym.env import actions_to_array
 from fjm_gym.step_kernel import OUT_E1
-from fjm_gym.vector_env import check_vector_arguments, copy_seeds, reset_mask, serial_and_parallel
+from fjm_gym._views import borrow, borrow_block, borrow_matrix, borrow_row
+from fjm_gym.disturbances import is_random_disturbance
+from fjm_gym.dynamics import fill_time_terms, time_terms_width
+from fjm_gym.references import is_random_reference
+from fjm_gym.vector_env import (
+    _MAX_SHARED_BYTES, _MAX_SHARED_STEPS, check_vector_arguments, copy_seeds, reset_mask, serial_and_parallel,
+)
 
 __all__ = ["FJMResidualVectorEnv", "UNSUPPORTED_OPTIONS"]
 
@@ -39,12 +45,19 @@ I_TIME, I_E1_RMS, I_E1_MAX, I_E1, I_TORQUE, I_TORQUE_RMS, I_RESIDUAL, I_SIZE = r
 
 
 def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref, n_ref, bound, noise, noise_std, sensor,
-                 filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated, truncated):
+                 shared, scratch, filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated,
+                 truncated):
     """One FJMResidual-v0 agent step of every copy ``i`` with ``skip[i]`` False: the env's own
     agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, ``action_every`` control
     steps of the one closed-loop step) on the copy's rows, then ``FJMResidualEnv.step``'s
-    reward, observation and info, in the same operations. Compiled for one core and for all
-    cores (:func:`fjm_gym.vector_env.serial_and_parallel`).
+    reward, observation and info, in the same operations. The time-only terms of the control
+    steps are read from ``shared`` (the first ``len(shared)`` steps, common to all copies; zero
+    rows when the copies' disturbances or references differ), later ones computed into the
+    copy's row of ``scratch``. Compiled for one core and for all cores
+    (:func:`fjm_gym.vector_env.serial_and_parallel`).
+
+    The copies' rows are passed as borrowed views (:mod:`fjm_gym._views`): a slice per copy
+    would cost reference counting (atomic operations) for each of them.
 
     Returns the first copy whose action is not finite (then nothing was changed), or −1.
     """
@@ -53,6 +66,8 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
             return i
     kind, channel, n_sub = int(consts[R_KIND]), int(consts[R_CHANNEL]), int(consts[R_N_SUB])
     n, scale, dt = int(consts[R_N_CTRL]), consts[R_SCALE], consts[R_DT]
+    c_b, bound_b, noise_std_b, sensor_b = borrow(c), borrow(bound), borrow(noise_std), borrow(sensor)
+    shared_b = borrow_matrix(shared)
     for i in prange(x.shape[0]):
         if skip[i]:
             continue
@@ -62,11 +77,15 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
         elif a > 1.0:
             a = 1.0
         res = a * scale
+        oi = borrow_row(out, i)
+        o64 = borrow_row(obs64, i)
+        si = borrow_row(s, i)
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, s[i], c, consts[R_U_MAX], act[i], x[i], k[i], par[i, PAR_P], par[i, PAR_W2_IN], dist[i, :n_dist[i]],
-            par[i, PAR_SCALE], ref[i, :n_ref[i]], bound, dt, n_sub, noise[i], noise_std, sensor, n, channel, res,
-            filt[i], consts[R_FILT_COEF], consts[R_K1], consts[R_K1_LIMIT], out[i], meas[i], d_prev[i], a, scale,
-            obs64[i])
+            kind, si, c_b, consts[R_U_MAX], borrow_row(act, i), borrow_row(x, i), k[i], borrow_row(par, i),
+            par[i, PAR_W2_IN], borrow_block(dist, i, n_dist[i]), par[i, PAR_SCALE], borrow_block(ref, i, n_ref[i]),
+            bound_b, dt, n_sub, borrow_block(noise, i, noise.shape[1]), noise_std_b, sensor_b, shared_b,
+            borrow_row(scratch, i), n, channel, res, borrow_row(filt, i), consts[R_FILT_COEF], consts[R_K1],
+            consts[R_K1_LIMIT], oi, borrow_row(meas, i), borrow_row(d_prev, i), a, scale, o64)
         k[i] += done
         # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last bit
         # for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from making
@@ -87,19 +106,19 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
         rew[i] = reward
         if consts[R_FULL_OBS] != 0.0:
             for m in range(obs.shape[1]):
-                obs[i, m] = np.float32(obs64[i, m])
+                obs[i, m] = np.float32(o64[m])
         else:  # observation="reference": y_d, ẏ_d, ÿ_d, y_d⁽³⁾/10, y_d⁽⁴⁾/100, the previous action
-            obs[i, 0] = np.float32(min(max(out[i, 4], -10.0), 10.0))
-            obs[i, 1] = np.float32(min(max(out[i, 5], -10.0), 10.0))
-            obs[i, 2] = np.float32(min(max(out[i, 6], -10.0), 10.0))
-            obs[i, 3] = np.float32(min(max(out[i, 7] / 10.0, -10.0), 10.0))
-            obs[i, 4] = np.float32(min(max(out[i, 8] / 100.0, -10.0), 10.0))
-            obs[i, 5] = np.float32(min(max(obs64[i, 13], -10.0), 10.0))
+            obs[i, 0] = np.float32(min(max(oi[4], -10.0), 10.0))
+            obs[i, 1] = np.float32(min(max(oi[5], -10.0), 10.0))
+            obs[i, 2] = np.float32(min(max(oi[6], -10.0), 10.0))
+            obs[i, 3] = np.float32(min(max(oi[7] / 10.0, -10.0), 10.0))
+            obs[i, 4] = np.float32(min(max(oi[8] / 100.0, -10.0), 10.0))
+            obs[i, 5] = np.float32(min(max(o64[13], -10.0), 10.0))
         info[i, I_TIME] = k[i] * dt
         info[i, I_E1_RMS] = e_rms
         info[i, I_E1_MAX] = max_e
-        info[i, I_E1] = out[i, OUT_E1]
-        info[i, I_TORQUE] = s[i, 1]
+        info[i, I_E1] = oi[OUT_E1]
+        info[i, I_TORQUE] = si[1]
         info[i, I_TORQUE_RMS] = math.sqrt(sum_u2 / max(done, 1))
         info[i, I_RESIDUAL] = res
         elapsed[i] += 1
@@ -109,6 +128,23 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
 
 
 _agent_steps_serial, _agent_steps_parallel = serial_and_parallel(_agent_steps)
+
+
+def _shared_time_terms(env: FJMResidualEnv, max_episode_steps: int | None) -> np.ndarray:
+    """The time-only terms (:func:`fjm_gym.dynamics.fill_time_terms`) of the control steps an
+    episode of ``env``'s configuration reaches (a snapshot start's run-up included; 10 s
+    without a time limit), common to all copies, bounded as FJM-v0's vector env bounds its own;
+    zero rows when each episode draws its disturbance or reference (the copies then differ)."""
+    cfg = env.fjm.config
+    width = time_terms_width(cfg.substeps)
+    if is_random_disturbance(cfg.disturbance) or is_random_reference(cfg.reference):
+        return np.zeros((0, width))
+    run_up = math.ceil(env.start_time_max / cfg.dt) + env.action_every if env.start == "snapshot" else 0
+    episode = EPISODE_STEPS if max_episode_steps is None else max_episode_steps * env.action_every
+    table = np.zeros((min(run_up + episode, _MAX_SHARED_STEPS, _MAX_SHARED_BYTES // (8 * width)), width))
+    ki = env.fjm.kernel_inputs()
+    fill_time_terms(cfg.dt, cfg.substeps, ki["dist_terms"], ki["ref_terms"], table)
+    return table
 
 
 class FJMResidualVectorEnv(VectorEnv):
@@ -205,6 +241,7 @@ class FJMResidualVectorEnv(VectorEnv):
         consts[R_TWO] = 2.0
         self._consts = consts
         self._c = first._c  # the base controller's constants: the same nominal model and gains in every copy
+        self._shared = _shared_time_terms(first, self.max_episode_steps)
         self._arrays: dict[str, np.ndarray] | None = None  # the copies' episodes, made at the first reset
         self._autoreset = np.zeros(n, dtype=bool)
         self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
@@ -225,6 +262,7 @@ class FJMResidualVectorEnv(VectorEnv):
             "noise": np.zeros((n, *env._noise.shape)), "noise_end": np.zeros(n, dtype=np.int64),
             "filt": np.zeros((n, 1)), "out": np.zeros((n, env._out.shape[0])), "meas": np.zeros((n, env._meas.shape[0])),
             "d_prev": np.zeros((n, 2)), "prev_action": np.zeros(n), "obs64": np.zeros((n, env._obs64.shape[0])),
+            "scratch": np.zeros((n, self._shared.shape[1])),  # each copy's time-only terms beyond the shared ones
         }
 
     def _load(self, i: int) -> None:
@@ -304,7 +342,8 @@ class FJMResidualVectorEnv(VectorEnv):
         truncated = np.zeros(n, dtype=bool)
         bad = (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
             a, skip, arr["s"], self._c, arr["act"], arr["x"], arr["k"], arr["elapsed"], arr["par"], arr["dist"],
-            arr["n_dist"], arr["ref"], arr["n_ref"], self._bound, arr["noise"], self._noise_std, self._sensor, arr["filt"],
+            arr["n_dist"], arr["ref"], arr["n_ref"], self._bound, arr["noise"], self._noise_std, self._sensor, self._shared,
+            arr["scratch"], arr["filt"],
             arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"], arr["obs64"], self._consts, obs, rew, info,
             terminated, truncated)
         if bad >= 0:
