@@ -18,20 +18,34 @@ __all__ = ["SB3VecEnv"]
 def _split_infos(infos: dict[str, Any], num_envs: int) -> list[dict[str, Any]]:
     """Gymnasium's dict of arrays with masks ``"_key"`` as one dict per copy (SB3's layout):
     copy ``i`` gets ``key`` where ``infos["_key"][i]``."""
-    split: list[dict[str, Any]] = [{} for _ in range(num_envs)]
+    entries = []  # (key, one item per copy, the copies that have it or None for all)
+    selected: dict[int, list[int] | None] = {}  # by the mask's id: the vector envs give many keys one mask array
     for key, value in infos.items():
         if key.startswith("_") and key[1:] in infos:
             continue
         mask = infos.get("_" + key)
-        copies = range(num_envs) if mask is None else np.flatnonzero(mask).tolist()
-        if isinstance(value, dict):  # nested infos: split them too
-            nested = _split_infos(value, num_envs)
-            for i in copies:
-                split[i][key] = nested[i]
+        if mask is None:
+            copies = None
+        elif id(mask) in selected:
+            copies = selected[id(mask)]
         else:
-            items = value.tolist() if isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype != object else value
-            for i in copies:
-                split[i][key] = items[i]
+            flags = np.asarray(mask).tolist()
+            copies = selected[id(mask)] = None if all(flags) else [i for i, flag in enumerate(flags) if flag]
+        if isinstance(value, dict):  # nested infos: split them too
+            items = _split_infos(value, num_envs)
+        elif isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype != object:
+            items = value.tolist()
+        else:
+            items = value
+        entries.append((key, items, copies))
+    if all(copies is None for _, _, copies in entries):  # every key for every copy (most steps): one dict per copy at once
+        keys = [key for key, _, _ in entries]
+        return [dict(zip(keys, row)) for row in zip(*(items for _, items, _ in entries))] if keys else [
+            {} for _ in range(num_envs)]
+    split: list[dict[str, Any]] = [{} for _ in range(num_envs)]
+    for key, items, copies in entries:
+        for i in range(num_envs) if copies is None else copies:
+            split[i][key] = items[i]
     return split
 
 
