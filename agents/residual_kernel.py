@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from fjm_agents.closed_loop_step import closed_loop_step
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_inputs
 from fjm_agents.signals import SIG_D1, SIG_D2, SIG_U_CMD, SIG_X2_HAT, SIG_X4_HAT

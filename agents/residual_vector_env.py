@@ -166,6 +166,15 @@ class FJMResidualVectorEnv(VectorEnv):
     in the vector env's arrays. Resets are rare in training (an episode is hundreds of agent
     steps), so they are left in Python.
 
+    When the disturbance and reference are not randomised, the copies share the time-only terms
+    of their control steps (disturbance sinusoids at the RK4 stage times, the reference),
+    computed once at construction for the steps an episode reaches (``max_episode_steps ×
+    action_every``, plus a snapshot start's run-up; at most 10⁶ steps and 128 MB, as FJM-v0's
+    vector env), by the same kernel and arguments as the env's own control step; beyond them,
+    and with a randomised disturbance or reference (``FJMResidualTrain-v0``), each copy computes
+    its own. 64 copies make about 600 k agent steps/s on one core
+    (``python benchmarks/bench_residual_vector.py``).
+
     ## Spaces
 
     FJMResidual-v0's, batched: ``observation_space`` ``Box(-10, 10, (num_envs, 14), float32)``
@@ -326,13 +335,25 @@ class FJMResidualVectorEnv(VectorEnv):
         return obs, infos
 
     # -- stepping --------------------------------------------------------------------------------
+    def _agent_steps(self, actions: np.ndarray, skip: np.ndarray, obs: np.ndarray, rew: np.ndarray, info: np.ndarray,
+                     terminated: np.ndarray, truncated: np.ndarray) -> int:
+        """The compiled agent step (:func:`_agent_steps`) of every copy not in ``skip``, on one
+        core or all (``parallel``), writing ``obs``, ``rew``, ``info`` (:data:`_INFO_KEYS`),
+        ``terminated``, ``truncated``; returns the first copy whose action is not finite, or −1.
+        (``benchmarks/bench_residual_vector.py`` times it apart from ``step``.)"""
+        arr = self._arrays
+        return (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
+            actions, skip, arr["s"], self._c, arr["act"], arr["x"], arr["k"], arr["elapsed"], arr["par"], arr["dist"],
+            arr["n_dist"], arr["ref"], arr["n_ref"], self._bound, arr["noise"], self._noise_std, self._sensor,
+            self._shared, arr["scratch"], arr["filt"], arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"],
+            arr["obs64"], self._consts, obs, rew, info, terminated, truncated)
+
     def step(self, actions):
         if not self._has_reset:
             raise RuntimeError("call reset() before step()")
         n = self.num_envs
         a = actions_to_array(actions, n)  # FJM-v0's rules for each action (types, shapes)
         skip = self._autoreset
-        arr = self._arrays
         if self._copies[0]._noisy:
             self._ensure_noise(np.flatnonzero(~skip))
         obs = np.empty(self.observation_space.shape, dtype=np.float32)
@@ -340,12 +361,7 @@ class FJMResidualVectorEnv(VectorEnv):
         info = np.zeros((n, I_SIZE))
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
-        bad = (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
-            a, skip, arr["s"], self._c, arr["act"], arr["x"], arr["k"], arr["elapsed"], arr["par"], arr["dist"],
-            arr["n_dist"], arr["ref"], arr["n_ref"], self._bound, arr["noise"], self._noise_std, self._sensor, self._shared,
-            arr["scratch"], arr["filt"],
-            arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"], arr["obs64"], self._consts, obs, rew, info,
-            terminated, truncated)
+        bad = self._agent_steps(a, skip, obs, rew, info, terminated, truncated)
         if bad >= 0:
             raise ValueError(f"actions must be finite, in [-1, 1]; copy {bad} got {a[bad]!r}")
         stepped = ~skip
