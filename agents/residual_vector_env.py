@@ -8,21 +8,21 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numba import prange
 
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_agents.residual_kernel import residual_agent_step
 from fjm_gym import EPISODE_STEPS
-from fjm_gym.env import actions_to_array
-from fjm_gym.step_kernel import OUT_E1
-from fjm_gym._views import borrow, borrow_block, borrow_matrix, borrow_row
+from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, TRUE_VALUES
+from fjm_gym._views import borrow_block, borrow_matrix, borrow_row
 from fjm_gym.disturbances import is_random_disturbance
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.references import is_random_reference
 from fjm_gym.vector_env import (
-    _MAX_SHARED_BYTES, _MAX_SHARED_STEPS, check_vector_arguments, copy_seeds, reset_mask, serial_and_parallel,
+    _MAX_SHARED_BYTES, _MAX_SHARED_STEPS, NativeVectorEnv, check_vector_arguments, copy_seeds, reset_mask,
+    serial_and_parallel,
 )
 
 __all__ = ["FJMResidualVectorEnv", "UNSUPPORTED_OPTIONS"]
@@ -37,36 +37,35 @@ UNSUPPORTED_OPTIONS = {
 # Layout of the constants of the compiled agent step.
 (R_SCALE, R_EFFORT, R_CHATTER, R_TORQUE_W, R_FLOOR, R_DIV_REWARD, R_MAX_STEPS, R_DT, R_FULL_OBS, R_N_CTRL,
  R_KIND, R_CHANNEL, R_FILT_COEF, R_K1, R_K1_LIMIT, R_U_MAX, R_N_SUB, R_TWO, R_SIZE) = range(19)
-# Layout of the per-copy plant rows: [M, g, L, K, I, J], the inertia dividing w2, the disturbance scale.
-PAR_P, PAR_W2_IN, PAR_SCALE, PAR_SIZE = slice(0, 6), 6, 7, 8
 # Columns of the per-copy info block, in the order of the keys.
 _INFO_KEYS = ("time", "e1_rms", "e1_max", "e1", "torque", "torque_rms", "residual")
 I_TIME, I_E1_RMS, I_E1_MAX, I_E1, I_TORQUE, I_TORQUE_RMS, I_RESIDUAL, I_SIZE = range(8)
 
 
-def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref, n_ref, bound, noise, noise_std, sensor,
-                 shared, scratch, filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated,
-                 truncated):
+def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n_dist, ref, n_ref, noise, shared,
+                 scratch, filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated, truncated):
     """One FJMResidual-v0 agent step of every copy ``i`` with ``skip[i]`` False: the env's own
     agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, ``action_every`` control
     steps of the one closed-loop step) on the copy's rows, then ``FJMResidualEnv.step``'s
-    reward, observation and info, in the same operations. The time-only terms of the control
-    steps are read from ``shared`` (the first ``len(shared)`` steps, common to all copies; zero
-    rows when the copies' disturbances or references differ), later ones computed into the
-    copy's row of ``scratch``. Compiled for one core and for all cores
-    (:func:`fjm_gym.vector_env.serial_and_parallel`).
+    reward, observation and info, in the same operations. Compiled for one core and for all
+    cores (:func:`fjm_gym.vector_env.serial_and_parallel`). ``s`` (the base controller's state),
+    ``plant``, ``act``, ``out``, ``meas``: one record per copy (:mod:`fjm_agents.records`,
+    :mod:`fjm_gym.records`); ``c`` (its constants) and ``sensor``: one for all. The time-only terms
+    of the control steps are read from ``shared`` (the first ``len(shared)`` steps, common to all
+    copies; zero rows when the copies' disturbances or references differ), later ones computed
+    into the copy's row of ``scratch``.
 
-    The copies' rows are passed as borrowed views (:mod:`fjm_gym._views`): a slice per copy
-    would cost reference counting (atomic operations) for each of them.
+    The copies' rows of the plain arrays are passed as borrowed views (:mod:`fjm_gym._views`),
+    the record arrays whole with the copy's index: a slice per copy would cost reference
+    counting (atomic operations) for each of them.
 
     Returns the first copy whose action is not finite (then nothing was changed), or −1.
     """
     for i in range(x.shape[0]):
         if not skip[i] and not math.isfinite(actions[i]):
             return i
-    kind, channel, n_sub = int(consts[R_KIND]), int(consts[R_CHANNEL]), int(consts[R_N_SUB])
+    kind, channel = int(consts[R_KIND]), int(consts[R_CHANNEL])
     n, scale, dt = int(consts[R_N_CTRL]), consts[R_SCALE], consts[R_DT]
-    c_b, bound_b, noise_std_b, sensor_b = borrow(c), borrow(bound), borrow(noise_std), borrow(sensor)
     shared_b = borrow_matrix(shared)
     for i in prange(x.shape[0]):
         if skip[i]:
@@ -77,15 +76,12 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
         elif a > 1.0:
             a = 1.0
         res = a * scale
-        oi = borrow_row(out, i)
         o64 = borrow_row(obs64, i)
-        si = borrow_row(s, i)
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, si, c_b, consts[R_U_MAX], borrow_row(act, i), borrow_row(x, i), k[i], borrow_row(par, i),
-            par[i, PAR_W2_IN], borrow_block(dist, i, n_dist[i]), par[i, PAR_SCALE], borrow_block(ref, i, n_ref[i]),
-            bound_b, dt, n_sub, borrow_block(noise, i, noise.shape[1]), noise_std_b, sensor_b, shared_b,
-            borrow_row(scratch, i), n, channel, res, borrow_row(filt, i), consts[R_FILT_COEF], consts[R_K1],
-            consts[R_K1_LIMIT], oi, borrow_row(meas, i), borrow_row(d_prev, i), a, scale, o64)
+            kind, s, c, consts[R_U_MAX], plant, sensor, act, borrow_row(x, i), k[i],
+            borrow_block(dist, i, n_dist[i]), borrow_block(ref, i, n_ref[i]), borrow_block(noise, i, noise.shape[1]),
+            shared_b, borrow_row(scratch, i), n, channel, res, borrow_row(filt, i), consts[R_FILT_COEF], consts[R_K1],
+            consts[R_K1_LIMIT], out, meas, borrow_row(d_prev, i), a, scale, o64, i)
         k[i] += done
         # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last bit
         # for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from making
@@ -108,17 +104,18 @@ def _agent_steps(actions, skip, s, c, act, x, k, elapsed, par, dist, n_dist, ref
             for m in range(obs.shape[1]):
                 obs[i, m] = np.float32(o64[m])
         else:  # observation="reference": y_d, ẏ_d, ÿ_d, y_d⁽³⁾/10, y_d⁽⁴⁾/100, the previous action
-            obs[i, 0] = np.float32(min(max(oi[4], -10.0), 10.0))
-            obs[i, 1] = np.float32(min(max(oi[5], -10.0), 10.0))
-            obs[i, 2] = np.float32(min(max(oi[6], -10.0), 10.0))
-            obs[i, 3] = np.float32(min(max(oi[7] / 10.0, -10.0), 10.0))
-            obs[i, 4] = np.float32(min(max(oi[8] / 100.0, -10.0), 10.0))
+            r = out[i].ref
+            obs[i, 0] = np.float32(min(max(r[0], -10.0), 10.0))
+            obs[i, 1] = np.float32(min(max(r[1], -10.0), 10.0))
+            obs[i, 2] = np.float32(min(max(r[2], -10.0), 10.0))
+            obs[i, 3] = np.float32(min(max(r[3] / 10.0, -10.0), 10.0))
+            obs[i, 4] = np.float32(min(max(r[4] / 100.0, -10.0), 10.0))
             obs[i, 5] = np.float32(min(max(o64[13], -10.0), 10.0))
         info[i, I_TIME] = k[i] * dt
         info[i, I_E1_RMS] = e_rms
         info[i, I_E1_MAX] = max_e
-        info[i, I_E1] = oi[OUT_E1]
-        info[i, I_TORQUE] = si[1]
+        info[i, I_E1] = out[i].e1
+        info[i, I_TORQUE] = s[i].sig.torque
         info[i, I_TORQUE_RMS] = math.sqrt(sum_u2 / max(done, 1))
         info[i, I_RESIDUAL] = res
         elapsed[i] += 1
@@ -147,7 +144,7 @@ def _shared_time_terms(env: FJMResidualEnv, max_episode_steps: int | None) -> np
     return table
 
 
-class FJMResidualVectorEnv(VectorEnv):
+class FJMResidualVectorEnv(NativeVectorEnv):
     r"""
     ## Description
 
@@ -260,16 +257,16 @@ class FJMResidualVectorEnv(VectorEnv):
     def _allocate(self, env: FJMResidualEnv) -> None:
         """The arrays of all copies, shaped after a reset copy ``env``."""
         n = self.num_envs
-        p, w2_in, dist, scale, ref, bound, dt, n_sub = env._plant
-        self._bound, self._noise_std, self._sensor = bound.copy(), env._noise_std.copy(), env._sensor.copy()
+        dist, ref = env._tables
+        self._sensor = env._sensor.copy()
         self._arrays = {
-            "s": np.zeros((n, env._s.shape[0])), "act": np.zeros((n, env._act.shape[0])), "x": np.zeros((n, 4)),
+            "s": np.zeros(n, env._s.dtype), "act": np.zeros(n, ACTUATOR), "x": np.zeros((n, 4)),
             "k": np.zeros(n, dtype=np.int64),
-            "elapsed": np.zeros(n, dtype=np.int64), "par": np.zeros((n, PAR_SIZE)),
+            "elapsed": np.zeros(n, dtype=np.int64), "plant": np.zeros(n, PLANT),
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "n_dist": np.zeros(n, dtype=np.int64),
             "ref": np.zeros((n, max(1, ref.shape[0]), 4)), "n_ref": np.zeros(n, dtype=np.int64),
             "noise": np.zeros((n, *env._noise.shape)), "noise_end": np.zeros(n, dtype=np.int64),
-            "filt": np.zeros((n, 1)), "out": np.zeros((n, env._out.shape[0])), "meas": np.zeros((n, env._meas.shape[0])),
+            "filt": np.zeros((n, 1)), "out": np.zeros(n, TRUE_VALUES), "meas": np.zeros(n, MEASUREMENT),
             "d_prev": np.zeros((n, 2)), "prev_action": np.zeros(n), "obs64": np.zeros((n, env._obs64.shape[0])),
             "scratch": np.zeros((n, self._shared.shape[1])),  # each copy's time-only terms beyond the shared ones
         }
@@ -280,18 +277,15 @@ class FJMResidualVectorEnv(VectorEnv):
         if self._arrays is None:
             self._allocate(env)
         arr = self._arrays
-        p, w2_in, dist, scale, ref, *_ = env._plant
+        dist, ref = env._tables
         for name, table, width in (("dist", dist, 5), ("ref", ref, 4)):
             if table.shape[0] > arr[name].shape[1]:  # a drawn disturbance or reference with more terms: widen
                 arr[name] = np.concatenate([arr[name], np.zeros((self.num_envs, table.shape[0] - arr[name].shape[1],
                                                                  width))], axis=1)
             arr[name][i, :table.shape[0]] = table
             arr["n_" + name][i] = table.shape[0]
-        arr["par"][i, PAR_P] = p
-        arr["par"][i, PAR_W2_IN] = w2_in
-        arr["par"][i, PAR_SCALE] = scale
-        for name in ("s", "act", "x", "out", "meas", "d_prev", "obs64", "filt", "noise"):
-            arr[name][i] = getattr(env, "_" + name)
+        for name in ("plant", "s", "act", "x", "out", "meas", "d_prev", "obs64", "filt", "noise"):
+            arr[name][i:i + 1] = getattr(env, "_" + name)
         arr["k"][i] = env._k
         arr["noise_end"][i] = env._noise_end
         arr["prev_action"][i] = 0.0
@@ -343,17 +337,14 @@ class FJMResidualVectorEnv(VectorEnv):
         (``benchmarks/bench_residual_vector.py`` times it apart from ``step``.)"""
         arr = self._arrays
         return (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
-            actions, skip, arr["s"], self._c, arr["act"], arr["x"], arr["k"], arr["elapsed"], arr["par"], arr["dist"],
-            arr["n_dist"], arr["ref"], arr["n_ref"], self._bound, arr["noise"], self._noise_std, self._sensor,
-            self._shared, arr["scratch"], arr["filt"], arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"],
-            arr["obs64"], self._consts, obs, rew, info, terminated, truncated)
+            actions, skip, arr["s"], self._c, arr["plant"], self._sensor, arr["act"], arr["x"], arr["k"],
+            arr["elapsed"], arr["dist"], arr["n_dist"], arr["ref"], arr["n_ref"], arr["noise"], self._shared,
+            arr["scratch"], arr["filt"], arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"], arr["obs64"],
+            self._consts, obs, rew, info, terminated, truncated)
 
     def step(self, actions):
-        if not self._has_reset:
-            raise RuntimeError("call reset() before step()")
+        a, skip = self._step_actions(actions)  # FJM-v0's rules for each action (types, shapes)
         n = self.num_envs
-        a = actions_to_array(actions, n)  # FJM-v0's rules for each action (types, shapes)
-        skip = self._autoreset
         if self._copies[0]._noisy:
             self._ensure_noise(np.flatnonzero(~skip))
         obs = np.empty(self.observation_space.shape, dtype=np.float32)

@@ -7,10 +7,11 @@
 (``parallel=False``) and on all cores (``parallel=True``, numba ``prange`` over the copies), zero and
 uniform random residuals in [-1, 1]. Two timings of each: ``step()`` as a learner calls it, and the
 compiled agent step alone (``FJMResidualVectorEnv._agent_steps``, without ``step``'s Python part:
-the action checks, the info dict, the autoresets), also as nanoseconds per control step of one copy.
-Each run starts from the same reset; the variants alternate ``--repeats`` times and the medians are
-printed, with the load average. ``parallel=True`` is far slower when other work keeps the cores
-busy (GNU OpenMP spin-waits): compare it on an idle machine only.
+the action checks, the info dict, the autoresets), also as nanoseconds per control step of one copy,
+by the wall clock and by the process's CPU time. Each run starts from the same reset; the variants
+alternate ``--repeats`` times and the medians are printed, with the load average. ``parallel=True``
+is far slower when other work keeps the cores busy (GNU OpenMP spin-waits): compare it on an idle
+machine only.
 """
 
 from __future__ import annotations
@@ -27,17 +28,20 @@ import fjm_gym  # noqa: F401  (registers the envs)
 from fjm_agents.residual_vector_env import I_SIZE
 
 
-def _step_rate(envs, actions) -> float:
-    """Agent steps per second of ``envs.step`` over the rows of ``actions``."""
+def _step_rate(envs, actions) -> tuple[float, float]:
+    """Agent steps per second of ``envs.step`` over the rows of ``actions``, by the wall clock
+    and by this process's CPU time."""
     envs.reset(seed=0)
-    start = time.perf_counter()
+    wall, cpu = time.perf_counter(), time.process_time()
     for a in actions:
         envs.step(a)
-    return actions.shape[0] * actions.shape[1] / (time.perf_counter() - start)
+    steps = actions.shape[0] * actions.shape[1]
+    return steps / (time.perf_counter() - wall), steps / (time.process_time() - cpu)
 
 
-def _kernel_rate(envs, actions) -> float:
-    """Agent steps per second of the compiled agent step alone (no copy is reset in between)."""
+def _kernel_rate(envs, actions) -> tuple[float, float]:
+    """Agent steps per second of the compiled agent step alone (no copy is reset in between),
+    by the wall clock and by CPU time."""
     envs.reset(seed=0)
     n = envs.num_envs
     skip = np.zeros(n, dtype=bool)
@@ -45,10 +49,11 @@ def _kernel_rate(envs, actions) -> float:
     rew, info = np.empty(n), np.empty((n, I_SIZE))
     terminated, truncated = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
     rows = [np.ascontiguousarray(a[:, 0], dtype=np.float64) for a in actions]
-    start = time.perf_counter()
+    wall, cpu = time.perf_counter(), time.process_time()
     for a in rows:
         envs._agent_steps(a, skip, obs, rew, info, terminated, truncated)
-    return actions.shape[0] * n / (time.perf_counter() - start)
+    steps = actions.shape[0] * n
+    return steps / (time.perf_counter() - wall), steps / (time.process_time() - cpu)
 
 
 def main() -> None:
@@ -67,7 +72,7 @@ def main() -> None:
         _step_rate(env, actions["random"][:20])
         _kernel_rate(env, actions["random"][:20])
     variants = [(parallel, name, what) for parallel in envs for name in actions for what in ("step()", "kernel")]
-    rates: dict[tuple, list[float]] = {v: [] for v in variants}
+    rates: dict[tuple, list[tuple[float, float]]] = {v: [] for v in variants}
     print(f"load average before: {os.getloadavg()}", flush=True)
     for _ in range(args.repeats):
         for parallel, name, what in variants:
@@ -75,12 +80,15 @@ def main() -> None:
             rates[parallel, name, what].append(timer(envs[parallel], actions[name]))
     print(f"load average after:  {os.getloadavg()}")
     print(f"FJMResidual-v0 vector env, {args.envs} copies, action_every {every}, {args.steps} vector steps per run, "
-          f"median of {args.repeats} (min, max)")
+          f"median of {args.repeats} (min-max); by the wall clock, and by this process's CPU time (which other jobs "
+          f"do not inflate; with parallel=True the sum over its threads, spin-waiting included)")
     for parallel, name, what in variants:
-        r = rates[parallel, name, what]
-        median = statistics.median(r)
+        wall = [w for w, _ in rates[parallel, name, what]]
+        cpu = statistics.median(c for _, c in rates[parallel, name, what])
+        median = statistics.median(wall)
         print(f"  parallel={parallel!s:5} {name:6s} residual, {what:6s}: {median / 1e3:6.0f} k agent steps/s "
-              f"({1e9 / (median * every):5.0f} ns per control step; {min(r) / 1e3:.0f}-{max(r) / 1e3:.0f} k)")
+              f"({1e9 / (median * every):5.0f} ns per control step; {min(wall) / 1e3:.0f}-{max(wall) / 1e3:.0f} k); "
+              f"CPU: {cpu / 1e3:5.0f} k/s ({1e9 / (cpu * every):5.0f} ns)")
     for env in envs.values():
         env.close()
 

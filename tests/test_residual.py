@@ -220,13 +220,11 @@ def test_k1_scale_schedules_k1_within_its_bounds(action, factor):
     # The action (clipped to [-1, 1]) sets k1 to exp(a·ln 2)·k1 ∈ [k1/2, 2·k1] in the α1 law, and
     # nothing else: the same run as a base whose α1-law k1 is replaced by factor·k1 (its
     # compensation system keeps the nominal k1 in both). Different rounding order only.
-    from fjm_agents.rbcfc import C_K1
-
     env = FJMResidualEnv(scenario="paper", residual="k1-scale")
     scheduled = _rollout(env, seed=0, n=300, action=action)
     ref = FJMResidualEnv(scenario="paper")
     ref.reset(seed=0)
-    ref._c[C_K1] = factor * ref.base_policy.gains["k1"]
+    ref._c["rbcfc"]["k1"] = factor * ref.base_policy.gains["k1"]
     expected = _rollout_keep_constants(ref, n=300)
     np.testing.assert_allclose(scheduled, expected, rtol=1e-9, atol=1e-12)
     base = _rollout(FJMResidualEnv(scenario="paper"), seed=0, n=300)
@@ -346,7 +344,7 @@ def test_reference_observation_is_the_reference_and_the_previous_action():
         a = np.array([0.625], dtype=np.float32)
         obs, _, _, _, info = env.step(a)
         obs_full, _, _, _, _ = full.step(a)
-        r = env._out[4:9]  # the reference y_d … y_d⁽⁴⁾ of the env's own observation buffer
+        r = env._out["ref"][0]  # the reference y_d … y_d⁽⁴⁾ of the env's own true values
         np.testing.assert_array_equal(obs, np.float32([r[0], r[1], r[2], r[3] / 10, r[4] / 100, 0.625]))
         np.testing.assert_array_equal(obs[:3], obs_full[4:7])  # the same y_d, ẏ_d, ÿ_d as the full observation
     with pytest.raises(ValueError, match="observation must be one of"):
