@@ -8,16 +8,22 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numba import prange
 
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_agents.residual_kernel import residual_agent_step
 from fjm_gym import EPISODE_STEPS
-from fjm_gym.env import actions_to_array
 from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, TRUE_VALUES
-from fjm_gym.vector_env import check_vector_arguments, copy_seeds, reset_mask, serial_and_parallel
+from fjm_gym._views import borrow_block, borrow_matrix, borrow_row
+from fjm_gym.disturbances import is_random_disturbance
+from fjm_gym.dynamics import fill_time_terms, time_terms_width
+from fjm_gym.references import is_random_reference
+from fjm_gym.vector_env import (
+    _MAX_SHARED_BYTES, _MAX_SHARED_STEPS, NativeVectorEnv, check_vector_arguments, copy_seeds, reset_mask,
+    serial_and_parallel,
+)
 
 __all__ = ["FJMResidualVectorEnv", "UNSUPPORTED_OPTIONS"]
 
@@ -36,14 +42,22 @@ _INFO_KEYS = ("time", "e1_rms", "e1_max", "e1", "torque", "torque_rms", "residua
 I_TIME, I_E1_RMS, I_E1_MAX, I_E1, I_TORQUE, I_TORQUE_RMS, I_RESIDUAL, I_SIZE = range(8)
 
 
-def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n_dist, ref, n_ref, noise,
-                 filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated, truncated):
+def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n_dist, ref, n_ref, noise, shared,
+                 scratch, filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated, truncated):
     """One FJMResidual-v0 agent step of every copy ``i`` with ``skip[i]`` False: the env's own
     agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, ``action_every`` control
     steps of the one closed-loop step) on the copy's rows, then ``FJMResidualEnv.step``'s
     reward, observation and info, in the same operations. Compiled for one core and for all
-    cores (:func:`fjm_gym.vector_env.serial_and_parallel`). ``plant``, ``act``, ``out``, ``meas``:
-    one record per copy (:mod:`fjm_gym.records`); ``sensor``: one for all.
+    cores (:func:`fjm_gym.vector_env.serial_and_parallel`). ``s`` (the base controller's state),
+    ``plant``, ``act``, ``out``, ``meas``: one record per copy (:mod:`fjm_agents.records`,
+    :mod:`fjm_gym.records`); ``c`` (its constants) and ``sensor``: one for all. The time-only terms
+    of the control steps are read from ``shared`` (the first ``len(shared)`` steps, common to all
+    copies; zero rows when the copies' disturbances or references differ), later ones computed
+    into the copy's row of ``scratch``.
+
+    The copies' rows of the plain arrays are passed as borrowed views (:mod:`fjm_gym._views`),
+    the record arrays whole with the copy's index: a slice per copy would cost reference
+    counting (atomic operations) for each of them.
 
     Returns the first copy whose action is not finite (then nothing was changed), or −1.
     """
@@ -52,6 +66,7 @@ def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n
             return i
     kind, channel = int(consts[R_KIND]), int(consts[R_CHANNEL])
     n, scale, dt = int(consts[R_N_CTRL]), consts[R_SCALE], consts[R_DT]
+    shared_b = borrow_matrix(shared)
     for i in prange(x.shape[0]):
         if skip[i]:
             continue
@@ -61,10 +76,12 @@ def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n
         elif a > 1.0:
             a = 1.0
         res = a * scale
+        o64 = borrow_row(obs64, i)
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, s[i:i + 1], c, consts[R_U_MAX], plant[i:i + 1], sensor, act[i:i + 1], x[i], k[i], dist[i, :n_dist[i]],
-            ref[i, :n_ref[i]], noise[i], n, channel, res, filt[i], consts[R_FILT_COEF], consts[R_K1], consts[R_K1_LIMIT],
-            out[i:i + 1], meas[i:i + 1], d_prev[i], a, scale, obs64[i])
+            kind, s, c, consts[R_U_MAX], plant, sensor, act, borrow_row(x, i), k[i],
+            borrow_block(dist, i, n_dist[i]), borrow_block(ref, i, n_ref[i]), borrow_block(noise, i, noise.shape[1]),
+            shared_b, borrow_row(scratch, i), n, channel, res, borrow_row(filt, i), consts[R_FILT_COEF], consts[R_K1],
+            consts[R_K1_LIMIT], out, meas, borrow_row(d_prev, i), a, scale, o64, i)
         k[i] += done
         # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last bit
         # for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from making
@@ -85,7 +102,7 @@ def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n
         rew[i] = reward
         if consts[R_FULL_OBS] != 0.0:
             for m in range(obs.shape[1]):
-                obs[i, m] = np.float32(obs64[i, m])
+                obs[i, m] = np.float32(o64[m])
         else:  # observation="reference": y_d, ẏ_d, ÿ_d, y_d⁽³⁾/10, y_d⁽⁴⁾/100, the previous action
             r = out[i].ref
             obs[i, 0] = np.float32(min(max(r[0], -10.0), 10.0))
@@ -93,7 +110,7 @@ def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n
             obs[i, 2] = np.float32(min(max(r[2], -10.0), 10.0))
             obs[i, 3] = np.float32(min(max(r[3] / 10.0, -10.0), 10.0))
             obs[i, 4] = np.float32(min(max(r[4] / 100.0, -10.0), 10.0))
-            obs[i, 5] = np.float32(min(max(obs64[i, 13], -10.0), 10.0))
+            obs[i, 5] = np.float32(min(max(o64[13], -10.0), 10.0))
         info[i, I_TIME] = k[i] * dt
         info[i, I_E1_RMS] = e_rms
         info[i, I_E1_MAX] = max_e
@@ -110,7 +127,24 @@ def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n
 _agent_steps_serial, _agent_steps_parallel = serial_and_parallel(_agent_steps)
 
 
-class FJMResidualVectorEnv(VectorEnv):
+def _shared_time_terms(env: FJMResidualEnv, max_episode_steps: int | None) -> np.ndarray:
+    """The time-only terms (:func:`fjm_gym.dynamics.fill_time_terms`) of the control steps an
+    episode of ``env``'s configuration reaches (a snapshot start's run-up included; 10 s
+    without a time limit), common to all copies, bounded as FJM-v0's vector env bounds its own;
+    zero rows when each episode draws its disturbance or reference (the copies then differ)."""
+    cfg = env.fjm.config
+    width = time_terms_width(cfg.substeps)
+    if is_random_disturbance(cfg.disturbance) or is_random_reference(cfg.reference):
+        return np.zeros((0, width))
+    run_up = math.ceil(env.start_time_max / cfg.dt) + env.action_every if env.start == "snapshot" else 0
+    episode = EPISODE_STEPS if max_episode_steps is None else max_episode_steps * env.action_every
+    table = np.zeros((min(run_up + episode, _MAX_SHARED_STEPS, _MAX_SHARED_BYTES // (8 * width)), width))
+    ki = env.fjm.kernel_inputs()
+    fill_time_terms(cfg.dt, cfg.substeps, ki["dist_terms"], ki["ref_terms"], table)
+    return table
+
+
+class FJMResidualVectorEnv(NativeVectorEnv):
     r"""
     ## Description
 
@@ -128,6 +162,15 @@ class FJMResidualVectorEnv(VectorEnv):
     and draws its measurement noise as its episode advances; between resets, the episode lives
     in the vector env's arrays. Resets are rare in training (an episode is hundreds of agent
     steps), so they are left in Python.
+
+    When the disturbance and reference are not randomised, the copies share the time-only terms
+    of their control steps (disturbance sinusoids at the RK4 stage times, the reference),
+    computed once at construction for the steps an episode reaches (``max_episode_steps ×
+    action_every``, plus a snapshot start's run-up; at most 10⁶ steps and 128 MB, as FJM-v0's
+    vector env), by the same kernel and arguments as the env's own control step; beyond them,
+    and with a randomised disturbance or reference (``FJMResidualTrain-v0``), each copy computes
+    its own. 64 copies make about 600 k agent steps/s on one core
+    (``python benchmarks/bench_residual_vector.py``).
 
     ## Spaces
 
@@ -204,6 +247,7 @@ class FJMResidualVectorEnv(VectorEnv):
         consts[R_TWO] = 2.0
         self._consts = consts
         self._c = first._c  # the base controller's constants: the same nominal model and gains in every copy
+        self._shared = _shared_time_terms(first, self.max_episode_steps)
         self._arrays: dict[str, np.ndarray] | None = None  # the copies' episodes, made at the first reset
         self._autoreset = np.zeros(n, dtype=bool)
         self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
@@ -224,6 +268,7 @@ class FJMResidualVectorEnv(VectorEnv):
             "noise": np.zeros((n, *env._noise.shape)), "noise_end": np.zeros(n, dtype=np.int64),
             "filt": np.zeros((n, 1)), "out": np.zeros(n, TRUE_VALUES), "meas": np.zeros(n, MEASUREMENT),
             "d_prev": np.zeros((n, 2)), "prev_action": np.zeros(n), "obs64": np.zeros((n, env._obs64.shape[0])),
+            "scratch": np.zeros((n, self._shared.shape[1])),  # each copy's time-only terms beyond the shared ones
         }
 
     def _load(self, i: int) -> None:
@@ -284,13 +329,22 @@ class FJMResidualVectorEnv(VectorEnv):
         return obs, infos
 
     # -- stepping --------------------------------------------------------------------------------
-    def step(self, actions):
-        if not self._has_reset:
-            raise RuntimeError("call reset() before step()")
-        n = self.num_envs
-        a = actions_to_array(actions, n)  # FJM-v0's rules for each action (types, shapes)
-        skip = self._autoreset
+    def _agent_steps(self, actions: np.ndarray, skip: np.ndarray, obs: np.ndarray, rew: np.ndarray, info: np.ndarray,
+                     terminated: np.ndarray, truncated: np.ndarray) -> int:
+        """The compiled agent step (:func:`_agent_steps`) of every copy not in ``skip``, on one
+        core or all (``parallel``), writing ``obs``, ``rew``, ``info`` (:data:`_INFO_KEYS`),
+        ``terminated``, ``truncated``; returns the first copy whose action is not finite, or −1.
+        (``benchmarks/bench_residual_vector.py`` times it apart from ``step``.)"""
         arr = self._arrays
+        return (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
+            actions, skip, arr["s"], self._c, arr["plant"], self._sensor, arr["act"], arr["x"], arr["k"],
+            arr["elapsed"], arr["dist"], arr["n_dist"], arr["ref"], arr["n_ref"], arr["noise"], self._shared,
+            arr["scratch"], arr["filt"], arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"], arr["obs64"],
+            self._consts, obs, rew, info, terminated, truncated)
+
+    def step(self, actions):
+        a, skip = self._step_actions(actions)  # FJM-v0's rules for each action (types, shapes)
+        n = self.num_envs
         if self._copies[0]._noisy:
             self._ensure_noise(np.flatnonzero(~skip))
         obs = np.empty(self.observation_space.shape, dtype=np.float32)
@@ -298,11 +352,7 @@ class FJMResidualVectorEnv(VectorEnv):
         info = np.zeros((n, I_SIZE))
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
-        bad = (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
-            a, skip, arr["s"], self._c, arr["plant"], self._sensor, arr["act"], arr["x"], arr["k"], arr["elapsed"],
-            arr["dist"], arr["n_dist"], arr["ref"], arr["n_ref"], arr["noise"], arr["filt"],
-            arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"], arr["obs64"], self._consts, obs, rew, info,
-            terminated, truncated)
+        bad = self._agent_steps(a, skip, obs, rew, info, terminated, truncated)
         if bad >= 0:
             raise ValueError(f"actions must be finite, in [-1, 1]; copy {bad} got {a[bad]!r}")
         stepped = ~skip

@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PLANT", "SENSOR", "ACTUATOR", "TRUE_VALUES", "MEASUREMENT", "EPISODE"]
+__all__ = ["PLANT", "SENSOR", "ACTUATOR", "TRUE_VALUES", "MEASUREMENT", "EPISODE", "VECTOR_COPY", "VECTOR_CONSTANTS",
+           "VECTOR_INFO"]
 
 _F8, _I8, _B = np.float64, np.int64, np.bool_
 
@@ -97,3 +98,50 @@ EPISODE = np.dtype([
 ], align=True)
 
 # -- FJM-v0 vector env (fjm_gym.vector_env) --
+
+#: One copy of :class:`fjm_gym.vector_env.FJMVectorEnv`: its episode, advanced in place by the
+#: kernels (one contiguous record per copy, so a copy's step touches one block of memory).
+VECTOR_COPY = np.dtype([
+    ("plant", PLANT),  # the copy's plant (its parameters are drawn again at each reset when randomised)
+    ("act", ACTUATOR),  # advanced by every step, back at rest at a reset
+    ("out", TRUE_VALUES),  # the true values at x
+    ("meas", MEASUREMENT),  # scratch: the measurement behind the last observation
+    ("x", _F8, 4),  # the true state, advanced in place
+    ("b1", _F8),  # state parts of (w1, w2) at x (N·m): the next step's first RK4 stage
+    ("b2", _F8),
+    ("x0", _F8, 4),  # x(0) of the next reset (rad, rad/s) ...
+    ("x0_spread", _F8, 4),  # ... and the half-width of its uniform spread
+    ("k", _I8),  # step index of x (time k·dt; stays when a step diverges)
+    ("elapsed", _I8),  # steps since the reset, as gymnasium.wrappers.TimeLimit counts them
+    ("noise_i", _I8),  # row of the copy's noise block the next observation uses
+    ("draw_i", _I8),  # next unused uniform number of the copy's row of drawn numbers
+    ("n_dist", _I8),  # rows of the copy's disturbance table ...
+    ("n_ref", _I8),  # ... and of its reference table
+], align=True)
+
+#: What every copy of one :class:`fjm_gym.vector_env.FJMVectorEnv` shares (one record).
+VECTOR_CONSTANTS = np.dtype([
+    ("sensor", SENSOR),  # the measurement model
+    ("n_shared", _I8),  # rows of the shared table of time-only terms (0: each copy computes its own)
+    ("max_steps", _I8),  # truncation after this many steps; -1: none
+    ("draw_resets", _B),  # the kernel draws a reset's randomisation from the copy's drawn numbers ...
+    ("draws_per_reset", _I8),  # ... this many of them per reset
+    ("random_mass", _B),  # a load-mass ratio is drawn from [ratio_lo, ratio_hi] at each reset
+    ("ratio_lo", _F8),
+    ("ratio_hi", _F8),
+    ("param_spread", _F8),  # the plant parameters' relative uniform spread (0: none)
+    ("w2_in_is_j", _B),  # d2 divides w2 by J (the physical reading), else by I
+    ("base_p", _F8, 6),  # the true plant before the randomisation, as PLANT's p
+], align=True)
+
+#: The info of one copy after a step or reset of :class:`fjm_gym.vector_env.FJMVectorEnv`; the
+#: env's info dict returns the fields of a record array of these as views.
+VECTOR_INFO = np.dtype([
+    ("time", _F8),  # time of the state (s)
+    ("state", _F8, 4),  # true state (the last finite one if the step diverged)
+    ("reference", _F8, 5),  # y_d … y_d⁽⁴⁾ at that time
+    ("torque", _F8),  # torque applied over the step (N·m; 0 at a reset)
+    ("d1", _F8),  # true lumped disturbances d1, d2 at that state (rad/s²)
+    ("d2", _F8),
+    ("diverged", _B),  # the step left state_bound (terminated)
+], align=True)
