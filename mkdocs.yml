@@ -64,6 +64,7 @@ nav:
       - Residual RL: api/residual.md
       - Hardware models: api/hardware.md
       - Runners and tools: api/runners.md
+      - Records: api/records.md
 
 markdown_extensions:
   - admonition
