@@ -222,3 +222,78 @@ def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
         width = int(np.prod(STATE_DTYPE[name].shape, dtype=np.int64))
         states[name] = values[:, start:start + width].reshape(states[name].shape)
         start += width
+
+
+# -- FJMResidual-v0's vector env (fjm_agents.residual_vector_env) --
+# Its compiled agent step (fjm_agents.residual_vector_env._agent_steps) takes one record of the
+# constants all copies share, one record per copy of what a copy advances besides the records
+# fjm_agents.residual_kernel.residual_agent_step takes as arrays (the controller state, the
+# plant, the actuator, the true values, the measurement), and writes one info record per copy.
+# The residual's unit is its channel's (fjm_agents.residual_channels): rad/s for "alpha1", N·m
+# for "torque", 1 for "k1-scale" (ln of k1's factor), written "res" below.
+
+__all__ += ["RESIDUAL_OBSERVATION_SIZE", "RESIDUAL_VECTOR_CONSTANTS_FIELDS", "RESIDUAL_VECTOR_CONSTANTS_DTYPE",
+            "RESIDUAL_VECTOR_COPY_FIELDS", "RESIDUAL_VECTOR_COPY_DTYPE", "RESIDUAL_VECTOR_INFO_FIELDS",
+            "RESIDUAL_VECTOR_INFO_DTYPE"]
+
+#: Entries of FJMResidual-v0's float64 observation (``len(fjm_agents.residual_env.OBSERVATION_NAMES)``;
+#: ``tests/test_residual_vector_env.py`` keeps the two equal).
+RESIDUAL_OBSERVATION_SIZE = 14
+
+#: What every copy of one :class:`fjm_agents.residual_vector_env.FJMResidualVectorEnv` shares,
+#: ``(name, dtype, shape, unit, meaning)``: the env's reward weights and residual settings.
+RESIDUAL_VECTOR_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("residual_scale", np.float64, (), "res", "the residual of the action 1"),
+    ("effort_weight", np.float64, (), "1", "weight of the action's square in the reward"),
+    ("chatter_weight", np.float64, (), "1", "weight of the square of the action's change"),
+    ("torque_weight", np.float64, (), "1", "weight of log10(1 + RMS torque / 1 N·m) (0: the term is not computed)"),
+    ("error_floor", np.float64, (), "rad", "the RMS e1 of the reward's error term log10(1 + RMS e1 / error_floor)"),
+    ("divergence_reward", np.float64, (), "1", "the reward of an agent step in which the plant diverged"),
+    ("max_steps", np.int64, (), "", "truncation after this many agent steps; -1: none"),
+    ("dt", np.float64, (), "s", "control period"),
+    ("full_observation", np.int64, (), "", "1: observation='full' (14 entries); 0: 'reference' (6)"),
+    ("action_every", np.int64, (), "", "control steps per agent step"),
+    ("kind", np.int64, (), "", "the base controller's id (fjm_agents.controller_ids)"),
+    ("channel", np.int64, (), "", "where the residual enters (fjm_agents.residual_channels.CHANNEL_*)"),
+    ("filt_coef", np.float64, (), "1", "the action filter's coefficient 1 − exp(−dt/τ) (1: no filter)"),
+    ("k1", np.float64, (), "1/s", "the base's gain k1 (residual='k1-scale'; else 0)"),
+    ("k1_limit", np.float64, (), "rad/s", "the clip of the k1-scale residual on α1"),
+    ("u_max", np.float64, (), "N·m", "torque of the action 1"),
+    # The compiled step reads the exponent 2.0 of the chatter penalty at run time: Python's
+    # (a − a_prev) ** 2 is libm's pow, which a constant exponent would let LLVM make a product.
+    ("chatter_exponent", np.float64, (), "1", "2.0"),
+)
+
+#: One copy's episode, what its agent steps advance in place besides the record arrays of the
+#: controller state and of :mod:`fjm_gym.records` (``(name, dtype, shape, unit, meaning)``).
+RESIDUAL_VECTOR_COPY_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("x", np.float64, (4,), "rad, rad/s, rad, rad/s", "the true state [q, q̇, θ, θ̇]"),
+    ("k", np.int64, (), "", "control step index of x (time k·dt)"),
+    ("elapsed", np.int64, (), "", "agent steps since the reset, as gymnasium.wrappers.TimeLimit counts them"),
+    ("n_dist", np.int64, (), "", "rows of the copy's disturbance table"),
+    ("n_ref", np.int64, (), "", "rows of the copy's reference table"),
+    ("noise_end", np.int64, (), "", "control steps whose noise rows the copy's ring holds (FJMResidualEnv._noise_end)"),
+    ("filt", np.float64, (1,), "res", "the residual applied at the last control step (the action filter's state)"),
+    ("prev_action", np.float64, (), "1", "the last agent action, clipped to [-1, 1] (0 after a reset)"),
+    ("d_prev", np.float64, (2,), "rad/s², rad/s²", "the base's estimates d̂1, d̂2 at the last observation"),
+    ("obs64", np.float64, (RESIDUAL_OBSERVATION_SIZE,), "1",
+     "the full observation in float64, before its float32 rounding (fjm_agents.residual_env.OBSERVATION_NAMES)"),
+)
+
+#: The info of one copy after an agent step; the env's info dict returns the fields of a
+#: record array of these as views (FJMResidual-v0's ``step`` info, in its order).
+RESIDUAL_VECTOR_INFO_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("time", np.float64, (), "s", "time of the state (a reset copy: its reset's time)"),
+    ("e1_rms", np.float64, (), "rad", "RMS of the true e1 over the agent step's control steps (NaN if diverged)"),
+    ("e1_max", np.float64, (), "rad", "max |e1| over them"),
+    ("e1", np.float64, (), "rad", "the true e1 at the step's end"),
+    ("torque", np.float64, (), "N·m", "the torque applied at the last control step (the base's sig.torque)"),
+    ("torque_rms", np.float64, (), "N·m", "RMS of the torque the plant received over the control steps"),
+    ("residual", np.float64, (), "res", "the agent's residual, action·residual_scale"),
+    # bool, not int64 as this module's flags: the info entry is FJMResidual-v0's bool
+    ("diverged", np.bool_, (), "", "the plant diverged (terminated)"),
+)
+
+RESIDUAL_VECTOR_CONSTANTS_DTYPE = _dtype(RESIDUAL_VECTOR_CONSTANTS_FIELDS)
+RESIDUAL_VECTOR_COPY_DTYPE = _dtype(RESIDUAL_VECTOR_COPY_FIELDS)
+RESIDUAL_VECTOR_INFO_DTYPE = _dtype(RESIDUAL_VECTOR_INFO_FIELDS)

@@ -12,6 +12,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numba import prange
 
+from fjm_agents.records import RESIDUAL_VECTOR_CONSTANTS_DTYPE, RESIDUAL_VECTOR_COPY_DTYPE, RESIDUAL_VECTOR_INFO_DTYPE
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_agents.residual_kernel import residual_agent_step
 from fjm_gym import EPISODE_STEPS
@@ -34,93 +35,107 @@ UNSUPPORTED_OPTIONS = {
                        "use gym.make_vec('FJMResidual-v0', ..., vectorization_mode='sync')",
 }
 
-# Layout of the constants of the compiled agent step.
-(R_SCALE, R_EFFORT, R_CHATTER, R_TORQUE_W, R_FLOOR, R_DIV_REWARD, R_MAX_STEPS, R_DT, R_FULL_OBS, R_N_CTRL,
- R_KIND, R_CHANNEL, R_FILT_COEF, R_K1, R_K1_LIMIT, R_U_MAX, R_N_SUB, R_TWO, R_SIZE) = range(19)
-# Columns of the per-copy info block, in the order of the keys.
-_INFO_KEYS = ("time", "e1_rms", "e1_max", "e1", "torque", "torque_rms", "residual")
-I_TIME, I_E1_RMS, I_E1_MAX, I_E1, I_TORQUE, I_TORQUE_RMS, I_RESIDUAL, I_SIZE = range(8)
+#: The keys of a step's info (the fields of :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE`), each with
+#: its mask ``"_" + key``.
+_INFO_KEYS = RESIDUAL_VECTOR_INFO_DTYPE.names
 
 
-def _agent_steps(actions, skip, s, c, plant, sensor, act, x, k, elapsed, dist, n_dist, ref, n_ref, noise, shared,
-                 scratch, filt, out, meas, d_prev, prev_action, obs64, consts, obs, rew, info, terminated, truncated):
+def _agent_steps(actions, skip, copies, consts, s, c, plant, sensor, act, out, meas, dist, ref, noise, shared, scratch,
+                 obs, rew, info, terminated, truncated):
     """One FJMResidual-v0 agent step of every copy ``i`` with ``skip[i]`` False: the env's own
     agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, ``action_every`` control
-    steps of the one closed-loop step) on the copy's rows, then ``FJMResidualEnv.step``'s
-    reward, observation and info, in the same operations. Compiled for one core and for all
-    cores (:func:`fjm_gym.vector_env.serial_and_parallel`). ``s`` (the base controller's state),
-    ``plant``, ``act``, ``out``, ``meas``: one record per copy (:mod:`fjm_agents.records`,
-    :mod:`fjm_gym.records`); ``c`` (its constants) and ``sensor``: one for all. The time-only terms
-    of the control steps are read from ``shared`` (the first ``len(shared)`` steps, common to all
-    copies; zero rows when the copies' disturbances or references differ), later ones computed
-    into the copy's row of ``scratch``.
+    steps of the one closed-loop step) on the copy's records and rows, then
+    ``FJMResidualEnv.step``'s reward, observation and info, in the same operations. Compiled for
+    one core and for all cores (:func:`fjm_gym.vector_env.serial_and_parallel`).
+
+    :param actions: one float64 action per copy (read for the copies stepped).
+    :param skip: bool per copy: not stepped (the copies Gymnasium's next-step autoreset resets).
+    :param copies: the copies' records (:data:`fjm_agents.records.RESIDUAL_VECTOR_COPY_DTYPE`: state,
+        step counters, action filter, last estimates and observation), advanced in place.
+    :param consts: one :data:`fjm_agents.records.RESIDUAL_VECTOR_CONSTANTS_DTYPE` record.
+    :param s, plant, act, out, meas: one record per copy, as ``residual_agent_step`` takes them:
+        the base controller's state (:data:`fjm_agents.records.STATE_DTYPE`), the plant, the
+        actuator, the true values, the measurement (:mod:`fjm_gym.records`).
+    :param c, sensor: one record for all copies: the base controller's constants, the sensor.
+    :param dist, ref, noise: the copies' disturbance and reference tables ``(n, rows, 5)``,
+        ``(n, rows, 4)`` and noise rings ``(n, rows, 4)``.
+    :param shared, scratch: the time-only terms of the first ``len(shared)`` control steps,
+        common to all copies (zero rows when the copies' disturbances or references differ);
+        a row per copy for the later ones.
+    :param obs, rew, info, terminated, truncated: outputs, one entry per copy (``info``:
+        :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE` records).
 
     The copies' rows of the plain arrays are passed as borrowed views (:mod:`fjm_gym._views`),
     the record arrays whole with the copy's index: a slice per copy would cost reference
-    counting (atomic operations) for each of them.
+    counting (atomic operations) for each of them. The record fields are written in this body
+    only (numba's parallel lowering lost writes to a record's array fields made in an inlined
+    callee, :func:`fjm_gym.vector_env._step_copies`); ``residual_agent_step`` is a call.
 
     Returns the first copy whose action is not finite (then nothing was changed), or −1.
     """
-    for i in range(x.shape[0]):
+    for i in range(copies.shape[0]):
         if not skip[i] and not math.isfinite(actions[i]):
             return i
-    kind, channel = int(consts[R_KIND]), int(consts[R_CHANNEL])
-    n, scale, dt = int(consts[R_N_CTRL]), consts[R_SCALE], consts[R_DT]
     shared_b = borrow_matrix(shared)
-    for i in prange(x.shape[0]):
+    for i in prange(copies.shape[0]):
         if skip[i]:
             continue
+        g = consts[0]
+        r = copies[i]
         a = actions[i]
         if a < -1.0:
             a = -1.0
         elif a > 1.0:
             a = 1.0
+        scale = g.residual_scale
         res = a * scale
-        o64 = borrow_row(obs64, i)
+        o64 = r.obs64
         done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            kind, s, c, consts[R_U_MAX], plant, sensor, act, borrow_row(x, i), k[i],
-            borrow_block(dist, i, n_dist[i]), borrow_block(ref, i, n_ref[i]), borrow_block(noise, i, noise.shape[1]),
-            shared_b, borrow_row(scratch, i), n, channel, res, borrow_row(filt, i), consts[R_FILT_COEF], consts[R_K1],
-            consts[R_K1_LIMIT], out, meas, borrow_row(d_prev, i), a, scale, o64, i)
-        k[i] += done
+            g.kind, s, c, g.u_max, plant, sensor, act, r.x, r.k, borrow_block(dist, i, r.n_dist),
+            borrow_block(ref, i, r.n_ref), borrow_block(noise, i, noise.shape[1]), shared_b, borrow_row(scratch, i),
+            g.action_every, g.channel, res, r.filt, g.filt_coef, g.k1, g.k1_limit, out, meas, r.d_prev, a, scale,
+            o64, i)
+        r.k += done
         # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last bit
         # for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from making
         # pow(x, 2.0) a product.
-        penalty = consts[R_EFFORT] * a * a + consts[R_CHATTER] * math.pow(a - prev_action[i], consts[R_TWO])
-        torque_w = consts[R_TORQUE_W]
+        penalty = g.effort_weight * a * a + g.chatter_weight * math.pow(a - r.prev_action, g.chatter_exponent)
+        torque_w = g.torque_weight
         if diverged:
-            reward = consts[R_DIV_REWARD]
+            reward = g.divergence_reward
             e_rms = math.nan
         else:
             e_rms = math.sqrt(sum_e2 / done)
-            error_term = math.log10(1.0 + e_rms / consts[R_FLOOR])
+            error_term = math.log10(1.0 + e_rms / g.error_floor)
             torque_term = math.log10(1.0 + math.sqrt(sum_u2 / done)) if torque_w != 0.0 else 0.0
             reward = -error_term - penalty
             if torque_w != 0.0:
                 reward -= torque_w * torque_term
-        prev_action[i] = a
+        r.prev_action = a
         rew[i] = reward
-        if consts[R_FULL_OBS] != 0.0:
+        if g.full_observation != 0:
             for m in range(obs.shape[1]):
                 obs[i, m] = np.float32(o64[m])
         else:  # observation="reference": y_d, ẏ_d, ÿ_d, y_d⁽³⁾/10, y_d⁽⁴⁾/100, the previous action
-            r = out[i].ref
-            obs[i, 0] = np.float32(min(max(r[0], -10.0), 10.0))
-            obs[i, 1] = np.float32(min(max(r[1], -10.0), 10.0))
-            obs[i, 2] = np.float32(min(max(r[2], -10.0), 10.0))
-            obs[i, 3] = np.float32(min(max(r[3] / 10.0, -10.0), 10.0))
-            obs[i, 4] = np.float32(min(max(r[4] / 100.0, -10.0), 10.0))
+            y = out[i].ref
+            obs[i, 0] = np.float32(min(max(y[0], -10.0), 10.0))
+            obs[i, 1] = np.float32(min(max(y[1], -10.0), 10.0))
+            obs[i, 2] = np.float32(min(max(y[2], -10.0), 10.0))
+            obs[i, 3] = np.float32(min(max(y[3] / 10.0, -10.0), 10.0))
+            obs[i, 4] = np.float32(min(max(y[4] / 100.0, -10.0), 10.0))
             obs[i, 5] = np.float32(min(max(o64[13], -10.0), 10.0))
-        info[i, I_TIME] = k[i] * dt
-        info[i, I_E1_RMS] = e_rms
-        info[i, I_E1_MAX] = max_e
-        info[i, I_E1] = out[i].e1
-        info[i, I_TORQUE] = s[i].sig.torque
-        info[i, I_TORQUE_RMS] = math.sqrt(sum_u2 / max(done, 1))
-        info[i, I_RESIDUAL] = res
-        elapsed[i] += 1
+        inf = info[i]
+        inf.time = r.k * g.dt
+        inf.e1_rms = e_rms
+        inf.e1_max = max_e
+        inf.e1 = out[i].e1
+        inf.torque = s[i].sig.torque
+        inf.torque_rms = math.sqrt(sum_u2 / max(done, 1))
+        inf.residual = res
+        inf.diverged = diverged
+        r.elapsed += 1
         terminated[i] = diverged
-        truncated[i] = consts[R_MAX_STEPS] >= 0.0 and elapsed[i] >= consts[R_MAX_STEPS]
+        truncated[i] = g.max_steps >= 0 and r.elapsed >= g.max_steps
     return -1
 
 
@@ -236,15 +251,17 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         self.action_space = batch_space(self.single_action_space, n)
         self.reward_range = first.reward_range
 
-        consts = np.zeros(R_SIZE)
-        consts[[R_SCALE, R_EFFORT, R_CHATTER, R_TORQUE_W, R_FLOOR, R_DIV_REWARD, R_DT, R_FULL_OBS, R_N_CTRL]] = (
-            first.residual_scale, first.effort_weight, first.chatter_weight, first.torque_weight, first.error_floor,
-            first.divergence_reward, first.fjm.dt, float(first.observation == "full"), first.action_every)
-        consts[[R_KIND, R_CHANNEL, R_FILT_COEF, R_K1, R_K1_LIMIT, R_U_MAX, R_N_SUB]] = (
-            first._kind, first._channel, first.action_filter_coef, first._k1, first.k1_scale_limit, first.fjm.u_max,
-            first.fjm.config.substeps)
-        consts[R_MAX_STEPS] = -1.0 if self.max_episode_steps is None else self.max_episode_steps
-        consts[R_TWO] = 2.0
+        consts = np.zeros(1, RESIDUAL_VECTOR_CONSTANTS_DTYPE)
+        for name, value in (
+                ("residual_scale", first.residual_scale), ("effort_weight", first.effort_weight),
+                ("chatter_weight", first.chatter_weight), ("torque_weight", first.torque_weight),
+                ("error_floor", first.error_floor), ("divergence_reward", first.divergence_reward),
+                ("max_steps", -1 if self.max_episode_steps is None else self.max_episode_steps),
+                ("dt", first.fjm.dt), ("full_observation", int(first.observation == "full")),
+                ("action_every", first.action_every), ("kind", first._kind), ("channel", first._channel),
+                ("filt_coef", first.action_filter_coef), ("k1", first._k1), ("k1_limit", first.k1_scale_limit),
+                ("u_max", first.fjm.u_max), ("chatter_exponent", 2.0)):
+            consts[name] = value
         self._consts = consts
         self._c = first._c  # the base controller's constants: the same nominal model and gains in every copy
         self._shared = _shared_time_terms(first, self.max_episode_steps)
@@ -260,14 +277,10 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         dist, ref = env._tables
         self._sensor = env._sensor.copy()
         self._arrays = {
-            "s": np.zeros(n, env._s.dtype), "act": np.zeros(n, ACTUATOR), "x": np.zeros((n, 4)),
-            "k": np.zeros(n, dtype=np.int64),
-            "elapsed": np.zeros(n, dtype=np.int64), "plant": np.zeros(n, PLANT),
-            "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "n_dist": np.zeros(n, dtype=np.int64),
-            "ref": np.zeros((n, max(1, ref.shape[0]), 4)), "n_ref": np.zeros(n, dtype=np.int64),
-            "noise": np.zeros((n, *env._noise.shape)), "noise_end": np.zeros(n, dtype=np.int64),
-            "filt": np.zeros((n, 1)), "out": np.zeros(n, TRUE_VALUES), "meas": np.zeros(n, MEASUREMENT),
-            "d_prev": np.zeros((n, 2)), "prev_action": np.zeros(n), "obs64": np.zeros((n, env._obs64.shape[0])),
+            "copy": np.zeros(n, RESIDUAL_VECTOR_COPY_DTYPE), "s": np.zeros(n, env._s.dtype), "plant": np.zeros(n, PLANT),
+            "act": np.zeros(n, ACTUATOR), "out": np.zeros(n, TRUE_VALUES), "meas": np.zeros(n, MEASUREMENT),
+            "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "ref": np.zeros((n, max(1, ref.shape[0]), 4)),
+            "noise": np.zeros((n, *env._noise.shape)),
             "scratch": np.zeros((n, self._shared.shape[1])),  # each copy's time-only terms beyond the shared ones
         }
 
@@ -283,24 +296,26 @@ class FJMResidualVectorEnv(NativeVectorEnv):
                 arr[name] = np.concatenate([arr[name], np.zeros((self.num_envs, table.shape[0] - arr[name].shape[1],
                                                                  width))], axis=1)
             arr[name][i, :table.shape[0]] = table
-            arr["n_" + name][i] = table.shape[0]
-        for name in ("plant", "s", "act", "x", "out", "meas", "d_prev", "obs64", "filt", "noise"):
+            arr["copy"]["n_" + name][i] = table.shape[0]
+        for name in ("plant", "s", "act", "out", "meas", "noise"):
             arr[name][i:i + 1] = getattr(env, "_" + name)
-        arr["k"][i] = env._k
-        arr["noise_end"][i] = env._noise_end
-        arr["prev_action"][i] = 0.0
-        arr["elapsed"][i] = 0
+        records = arr["copy"]
+        for name in ("x", "d_prev", "obs64", "filt", "k", "noise_end"):
+            records[name][i] = getattr(env, "_" + name)
+        records["prev_action"][i] = 0.0
+        records["elapsed"][i] = 0
 
     def _ensure_noise(self, copies: np.ndarray) -> None:
         """Give each of ``copies`` the noise rows of its next agent step, drawn by its env
         (:meth:`FJMResidualEnv._ensure_noise`, writing into the copy's row of the ring)."""
         arr = self._arrays
+        records = arr["copy"]
         n = self.action_every
-        for i in copies[arr["noise_end"][copies] < arr["k"][copies] + n]:
+        for i in copies[records["noise_end"][copies] < records["k"][copies] + n]:
             env = self._copies[i]
-            env._noise, env._k, env._noise_end = arr["noise"][i], int(arr["k"][i]), int(arr["noise_end"][i])
+            env._noise, env._k, env._noise_end = arr["noise"][i], int(records["k"][i]), int(records["noise_end"][i])
             env._ensure_noise(env._k + n)
-            arr["noise_end"][i] = env._noise_end
+            records["noise_end"][i] = env._noise_end
 
     @property
     def action_every(self) -> int:
@@ -332,15 +347,15 @@ class FJMResidualVectorEnv(NativeVectorEnv):
     def _agent_steps(self, actions: np.ndarray, skip: np.ndarray, obs: np.ndarray, rew: np.ndarray, info: np.ndarray,
                      terminated: np.ndarray, truncated: np.ndarray) -> int:
         """The compiled agent step (:func:`_agent_steps`) of every copy not in ``skip``, on one
-        core or all (``parallel``), writing ``obs``, ``rew``, ``info`` (:data:`_INFO_KEYS`),
+        core or all (``parallel``), writing ``obs``, ``rew``, ``info`` (one
+        :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE` record per copy),
         ``terminated``, ``truncated``; returns the first copy whose action is not finite, or −1.
         (``benchmarks/bench_residual_vector.py`` times it apart from ``step``.)"""
         arr = self._arrays
         return (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
-            actions, skip, arr["s"], self._c, arr["plant"], self._sensor, arr["act"], arr["x"], arr["k"],
-            arr["elapsed"], arr["dist"], arr["n_dist"], arr["ref"], arr["n_ref"], arr["noise"], self._shared,
-            arr["scratch"], arr["filt"], arr["out"], arr["meas"], arr["d_prev"], arr["prev_action"], arr["obs64"],
-            self._consts, obs, rew, info, terminated, truncated)
+            actions, skip, arr["copy"], self._consts, arr["s"], self._c, arr["plant"], self._sensor, arr["act"],
+            arr["out"], arr["meas"], arr["dist"], arr["ref"], arr["noise"], self._shared, arr["scratch"], obs, rew,
+            info, terminated, truncated)
 
     def step(self, actions):
         a, skip = self._step_actions(actions)  # FJM-v0's rules for each action (types, shapes)
@@ -349,7 +364,7 @@ class FJMResidualVectorEnv(NativeVectorEnv):
             self._ensure_noise(np.flatnonzero(~skip))
         obs = np.empty(self.observation_space.shape, dtype=np.float32)
         rew = np.zeros(n)
-        info = np.zeros((n, I_SIZE))
+        info = np.zeros(n, RESIDUAL_VECTOR_INFO_DTYPE)
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
         bad = self._agent_steps(a, skip, obs, rew, info, terminated, truncated)
@@ -358,9 +373,8 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         stepped = ~skip
         infos: dict[str, Any] = {}
         if stepped.any():
-            infos = {key: info[:, j] for j, key in enumerate(_INFO_KEYS)}
-            infos["diverged"] = terminated.copy()
-            for key in (*_INFO_KEYS, "diverged"):
+            infos = {key: info[key] for key in _INFO_KEYS}
+            for key in _INFO_KEYS:
                 infos["_" + key] = stepped
         if skip.any():  # Gymnasium's next-step autoreset, in Python (rare)
             reset_infos: dict[str, Any] = {}
@@ -368,9 +382,9 @@ class FJMResidualVectorEnv(NativeVectorEnv):
                 obs[i], reset_info = self._copies[i].reset()
                 self._load(int(i))
                 reset_info = dict(reset_info)
-                info[i, I_TIME] = reset_info.pop("time")  # the reset's time (a snapshot start's)
+                info["time"][i] = reset_info.pop("time")  # the reset's time (a snapshot start's)
                 reset_infos = self._add_info(reset_infos, reset_info, int(i))
-            infos["time"], infos["_time"] = info[:, I_TIME], np.ones(n, dtype=bool)
+            infos["time"], infos["_time"] = info["time"], np.ones(n, dtype=bool)
             infos.update(reset_infos)
         self._autoreset = terminated | truncated
         self._obs = obs
@@ -382,7 +396,8 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         first = self._copies[0]
         if self._arrays is None or self.render_mode is None:
             return first.render()  # warns without a render mode
-        return first.fjm.render_state(self._arrays["x"][0], int(self._arrays["k"][0]))
+        copy0 = self._arrays["copy"][0]
+        return first.fjm.render_state(copy0["x"], int(copy0["k"]))
 
     def close_extras(self, **kwargs: Any) -> None:
         for env in self._copies:

@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 import fjm_gym  # noqa: F401  (registers the envs)
-from fjm_agents.residual_vector_env import I_SIZE
+from fjm_agents.records import RESIDUAL_VECTOR_INFO_DTYPE
 
 
 def _step_rate(envs, actions) -> tuple[float, float]:
@@ -46,7 +46,7 @@ def _kernel_rate(envs, actions) -> tuple[float, float]:
     n = envs.num_envs
     skip = np.zeros(n, dtype=bool)
     obs = np.empty(envs.observation_space.shape, dtype=np.float32)
-    rew, info = np.empty(n), np.empty((n, I_SIZE))
+    rew, info = np.empty(n), np.empty(n, RESIDUAL_VECTOR_INFO_DTYPE)
     terminated, truncated = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
     rows = [np.ascontiguousarray(a[:, 0], dtype=np.float64) for a in actions]
     wall, cpu = time.perf_counter(), time.process_time()

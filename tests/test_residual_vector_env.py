@@ -59,6 +59,18 @@ def test_parallel_equals_serial_and_reset_options():
     np.testing.assert_array_equal(obs[[0, 2]], before[[0, 2]])  # the others keep their last observation
 
 
+def test_records_match_the_env():
+    """The vector env's records mirror FJMResidual-v0's observation and step info."""
+    from fjm_agents.records import RESIDUAL_OBSERVATION_SIZE, RESIDUAL_VECTOR_INFO_DTYPE
+    from fjm_agents.residual_env import OBSERVATION_NAMES
+
+    assert RESIDUAL_OBSERVATION_SIZE == len(OBSERVATION_NAMES)
+    env = gym.make("FJMResidual-v0")
+    env.reset(seed=0)
+    info = env.step(np.zeros(1, np.float32))[4]
+    assert RESIDUAL_VECTOR_INFO_DTYPE.names == tuple(info)  # the same keys, in the same order
+
+
 @pytest.mark.parametrize("make, error, match", [
     (lambda: FJMResidualVectorEnv(0), ValueError, "num_envs"),
     (lambda: FJMResidualVectorEnv(2, max_episode_steps=0), ValueError, "max_episode_steps"),
