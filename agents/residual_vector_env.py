@@ -210,6 +210,16 @@ class FJMResidualVectorEnv(NativeVectorEnv):
     ``torque``, ``torque_rms``, ``residual``, ``diverged`` (those of FJMResidual-v0's ``step``,
     masked out for copies that were reset), and after a reset ``params``.
 
+    ## State
+
+    Each copy's episode is one record of :data:`fjm_agents.records.RESIDUAL_VECTOR_COPY_DTYPE`
+    (state, step counters, action filter, last estimates and observation) beside one record per
+    copy of the base controller's state and of the plant's records (:mod:`fjm_gym.records`), which
+    the env's own agent step takes; the constants all copies share are one record of
+    :data:`fjm_agents.records.RESIDUAL_VECTOR_CONSTANTS_DTYPE`, the infos one record per copy of
+    :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE` (the info dict's entries are views of
+    its fields). The compiled step reads them by name.
+
     ## Rendering
 
     ``render_mode="rgb_array"`` draws the **first copy** (copy 0), as FJMResidual-v0 draws
