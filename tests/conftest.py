@@ -29,3 +29,17 @@ def python_step_loop():
             torques.append(info["torque"])
         return np.array(states), np.array(meas), np.array(torques)
     return run
+
+
+@pytest.fixture
+def assert_simulate_equals_loop(python_step_loop):
+    """Assert that a :class:`fjm_agents.closed_loop.Trajectory` ``traj`` of ``n_steps`` steps from
+    ``seed`` did not diverge and has, bit for bit, the states, measurements and torques of
+    :func:`python_step_loop` with the same env, policy and seed."""
+    def check(traj, env, policy, seed, n_steps):
+        states, meas, torques = python_step_loop(env, policy, seed, n_steps)
+        assert not traj.diverged
+        assert states.tobytes() == traj.x.tobytes()
+        assert meas.tobytes() == traj.meas.tobytes()
+        assert torques.tobytes() == traj.u.tobytes()
+    return check

@@ -204,7 +204,7 @@ def test_env_diverged_step_leaves_the_actuator_as_it_was():
 
 
 @pytest.mark.parametrize("noise_std", [0.0, 0.01])
-def test_simulate_equals_the_gymnasium_loop_with_slew_limit_and_lag(noise_std, python_step_loop):
+def test_simulate_equals_the_gymnasium_loop_with_slew_limit_and_lag(noise_std, assert_simulate_equals_loop):
     """simulate() and env.step(policy.predict(obs)) with both actuator options on: the same states,
     measurements and (period-mean) torques, bit for bit."""
     import gymnasium as gym
@@ -216,11 +216,7 @@ def test_simulate_equals_the_gymnasium_loop_with_slew_limit_and_lag(noise_std, p
     env = gym.make("FJM-v0", scenario="saturation", noise_std=noise_std, **DRIVE)
     policy = RBCFC(env, saturation="aware")
     traj = simulate(policy, env, seed=0, n_steps=2000)
-    states, meas, torques = python_step_loop(env, policy, 0, 2000)
-    assert not traj.diverged
-    assert np.array(states).tobytes() == traj.x.tobytes()
-    assert np.array(meas).tobytes() == traj.meas.tobytes()
-    assert np.array(torques).tobytes() == traj.u.tobytes()
+    assert_simulate_equals_loop(traj, env, policy, 0, 2000)
     assert np.abs(np.diff(traj.u)).max() <= DRIVE["torque_rate_limit"] * DT * (1 + 1e-12)
 
 

@@ -127,7 +127,7 @@ def test_different_seeds_identical_where_nothing_is_random(scenario):
     assert _rollout(scenario, seed=7) == _rollout(scenario, seed=8)
 
 
-def test_simulate_equals_the_python_step_loop_bit_for_bit(python_step_loop):
+def test_simulate_equals_the_python_step_loop_bit_for_bit(assert_simulate_equals_loop):
     """fjm_agents.closed_loop.simulate runs the same kernels as env.step; its states must equal a
     Python loop of RBCFC.predict/env.step exactly, with and without measurement noise."""
     from fjm_agents import RBCFC
@@ -137,11 +137,7 @@ def test_simulate_equals_the_python_step_loop_bit_for_bit(python_step_loop):
         env = gym.make("FJM-v0", scenario=scenario)
         policy = RBCFC(env)
         traj = simulate(policy, env, seed=0, n_steps=3000)
-        states, meas, torques = python_step_loop(env, policy, 0, 3000)
-        assert not traj.diverged
-        assert np.array(states).tobytes() == traj.x.tobytes()
-        assert np.array(meas).tobytes() == traj.meas.tobytes()
-        assert np.array(torques).tobytes() == traj.u.tobytes()
+        assert_simulate_equals_loop(traj, env, policy, 0, 3000)
 
 
 # -- soak --------------------------------------------------------------------------------------
