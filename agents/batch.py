@@ -272,7 +272,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     terms = _TIME_TERMS.get(ki["dist_terms"], ki["ref_terms"], ki["dt"], ki["substeps"], n_steps)
     m = n_steps // record_every + 1 if record_every else 1
     rec_x = np.full((m, 4), np.nan)
-    rec_ref = np.full((m, 5), np.nan)
+    rec_yd = np.full(m, np.nan)  # y_d alone (as a one-column rec_ref): 4 fewer MB to fill per 10 s episode
     rec_d = np.full((m, 2), np.nan)
     rec_u = np.full(m, np.nan)
     metrics = np.empty(len(METRICS))
@@ -283,14 +283,14 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1), policy.constants, policy.u_max, ki["plant"],
                     ki["sensor"], ki["act"], c(ki["x"]), c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise), terms,
                     n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
-                    np.zeros(work_size(ki["substeps"])), *new_step_values(), record_every, False, rec_x, rec_ref, rec_d,
-                    rec_u, *_NO_SIGNALS,
+                    np.zeros(work_size(ki["substeps"])), *new_step_values(), record_every, False, rec_x,
+                    rec_yd.reshape(m, 1), rec_d, rec_u, *_NO_SIGNALS,
                     CHANNEL_NONE if res is None else RESIDUAL_CHANNELS[res.channel],
                     _NO_RESIDUAL if res is None else res.target, 1.0 if res is None else res.filter_coef,
                     0.0 if res is None else res.k1, math.inf if res is None else res.k1_limit)
     trajectory = None
     if record_every:
-        trajectory = {"t": (np.arange(m) * record_every) * ki["dt"], "x": rec_x, "y_d": rec_ref[:, 0].copy(), "d": rec_d,
+        trajectory = {"t": (np.arange(m) * record_every) * ki["dt"], "x": rec_x, "y_d": rec_yd, "d": rec_d,
                       "u": rec_u}
     return metrics, trajectory
 

@@ -83,7 +83,8 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
         (:func:`new_step_values`). Arguments, so that they outlive the borrowed view and the records
         the loop uses: numba frees a local array after its last use.
     :param rec_every: record every ``rec_every``-th time point (0: none); row j is time
-        ``j·rec_every·dt``: into ``rec_x`` the true state, ``rec_ref`` the reference, ``rec_d``
+        ``j·rec_every·dt``: into ``rec_x`` the true state, ``rec_ref`` the reference (its first
+        ``rec_ref.shape[1]`` entries, at most 5: one column is y_d alone), ``rec_d``
         the true ``(d1, d2)``, ``rec_u`` the torque the plant received from then (the period's
         mean; NaN at a step that diverged), and with ``rec_signals`` also ``rec_meas`` the
         measurement and ``rec_sig`` (records of :data:`fjm_agents.records.SIGNALS_DTYPE`) the
@@ -129,6 +130,10 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
     u_after_n = 0
     done = n_steps
     applied = 0.0
+    # The step recorded next and its row: a counter, not k % rec_every (an integer division per step).
+    rec_next = 0 if rec_every > 0 else -1
+    r = -1
+    n_ref = min(rec_ref.shape[1], 5)
     for k in range(n_steps + 1):
         # -- the metrics at t_k (e1 exactly as the env's observe computes it)
         t = k * dt
@@ -147,12 +152,13 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
                 steady_max = ae1
             steady_sum += e1 * e1
             steady_n += 1
-        record = rec_every > 0 and k % rec_every == 0
-        r = k // rec_every if record else 0
+        record = k == rec_next
         if record:
+            r += 1
+            rec_next += rec_every
             for i in range(4):
                 rec_x[r, i] = x[i]
-            for i in range(5):
+            for i in range(n_ref):
                 rec_ref[r, i] = oref[i]
             rec_d[r, 0] = out.d1
             rec_d[r, 1] = out.d2
@@ -178,7 +184,7 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
         if diverged:  # the last finite state stays (as env.step)
             done = k
             break
-        if rec_every > 0 and (k + 1) % rec_every == 0:  # d1, d2 at the next time point, recorded
+        if k + 1 == rec_next:  # d1, d2 at the next time point, recorded
             true_disturbances(plant, row, b1, b2, out)
         au = abs(u)
         if au > max_u:
