@@ -271,25 +271,27 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     noise = env.draw_noise(n_steps + 1) if noisy else _NO_NOISE
     terms = _TIME_TERMS.get(ki["dist_terms"], ki["ref_terms"], ki["dt"], ki["substeps"], n_steps)
     m = n_steps // record_every + 1 if record_every else 1
-    rec_x = np.full((m, 4), np.nan)
-    rec_yd = np.full(m, np.nan)  # y_d alone (as a one-column rec_ref): 4 fewer MB to fill per 10 s episode
-    rec_d = np.full((m, 2), np.nan)
-    rec_u = np.full(m, np.nan)
+    # Left empty: the runner writes every row up to the end or the divergence, the rest is set to NaN
+    # after it (one pass over the memory fewer). y_d alone (as a one-column rec_ref): 4 fewer MB per 10 s episode.
+    rec_x, rec_yd, rec_d, rec_u = np.empty((m, 4)), np.empty(m), np.empty((m, 2)), np.empty(m)
     metrics = np.empty(len(METRICS))
     c = np.ascontiguousarray
     res = ep.residual
     if res is not None and res.target.shape != (n_steps,):
         raise ValueError(f"the residual's target must have n_steps = {n_steps} values, got {res.target.shape[0]}")
-    run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1), policy.constants, policy.u_max, ki["plant"],
-                    ki["sensor"], ki["act"], c(ki["x"]), c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise), terms,
-                    n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
-                    np.zeros(work_size(ki["substeps"])), *new_step_values(), record_every, False, rec_x,
-                    rec_yd.reshape(m, 1), rec_d, rec_u, *_NO_SIGNALS,
-                    CHANNEL_NONE if res is None else RESIDUAL_CHANNELS[res.channel],
-                    _NO_RESIDUAL if res is None else res.target, 1.0 if res is None else res.filter_coef,
-                    0.0 if res is None else res.k1, math.inf if res is None else res.k1_limit)
+    done = run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1), policy.constants, policy.u_max, ki["plant"],
+                           ki["sensor"], ki["act"], c(ki["x"]), c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise),
+                           terms, n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start,
+                           defs.settle_fraction, metrics, np.zeros(work_size(ki["substeps"])), *new_step_values(),
+                           record_every, False, rec_x, rec_yd.reshape(m, 1), rec_d, rec_u, *_NO_SIGNALS,
+                           CHANNEL_NONE if res is None else RESIDUAL_CHANNELS[res.channel],
+                           _NO_RESIDUAL if res is None else res.target, 1.0 if res is None else res.filter_coef,
+                           0.0 if res is None else res.k1, math.inf if res is None else res.k1_limit)
     trajectory = None
     if record_every:
+        # rows written: the time points up to step `done`, the torques of the steps before n_steps
+        for rec, last in ((rec_x, done), (rec_yd, done), (rec_d, done), (rec_u, min(done, n_steps - 1))):
+            rec[last // record_every + 1:] = np.nan
         trajectory = {"t": (np.arange(m) * record_every) * ki["dt"], "x": rec_x, "y_d": rec_yd, "d": rec_d,
                       "u": rec_u}
     return metrics, trajectory
