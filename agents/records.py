@@ -31,6 +31,7 @@ import numpy as np
 
 from fjm_agents.limited_command_filter import LCF_SIZE
 from fjm_agents.observers import OBS_C_SIZE, OBS_STATE_SIZE
+from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, SENSOR, TRUE_VALUES
 
 __all__ = ["SIGNAL_FIELDS", "SIGNALS", "SIGNALS_DTYPE", "STATE_FIELDS", "STATE_DTYPE", "INTERNAL_STATES",
            "NOMINAL_FIELDS", "RBCFC_FIELDS", "RBCFC_CONSTANTS_DTYPE", "CBC_FIELDS", "CBC_CONSTANTS_DTYPE", "AFCFC_FIELDS",
@@ -224,56 +225,68 @@ def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
         start += width
 
 
-# -- FJMResidual-v0's vector env (fjm_agents.residual_vector_env) --
-# Its compiled agent step (fjm_agents.residual_vector_env._agent_steps) takes one record of the
-# constants all copies share, one record per copy of what a copy advances besides the records
-# fjm_agents.residual_kernel.residual_agent_step takes as arrays (the controller state, the
-# plant, the actuator, the true values, the measurement), and writes one info record per copy.
+# -- FJMResidual-v0 (fjm_agents.residual_env, fjm_agents.residual_vector_env) --
+# Its compiled agent step (fjm_agents.residual_kernel.residual_agent_step) takes an array of one
+# record of the env's constants (RESIDUAL_CONSTANTS_DTYPE) and an array of episode records
+# (RESIDUAL_EPISODE_DTYPE: one for FJMResidualEnv, one per copy for FJMResidualVectorEnv), which
+# nest the base controller's records and the plant layer's (fjm_gym.records); the vector env
+# writes one info record per copy (RESIDUAL_VECTOR_INFO_DTYPE).
 # The residual's unit is its channel's (fjm_agents.residual_channels): rad/s for "alpha1", N·m
 # for "torque", 1 for "k1-scale" (ln of k1's factor), written "res" below.
 
-__all__ += ["RESIDUAL_OBSERVATION_SIZE", "RESIDUAL_VECTOR_CONSTANTS_FIELDS", "RESIDUAL_VECTOR_CONSTANTS_DTYPE",
-            "RESIDUAL_VECTOR_COPY_FIELDS", "RESIDUAL_VECTOR_COPY_DTYPE", "RESIDUAL_VECTOR_INFO_FIELDS",
+__all__ += ["RESIDUAL_OBSERVATION_SIZE", "RESIDUAL_CONSTANTS_FIELDS", "RESIDUAL_CONSTANTS_DTYPE",
+            "RESIDUAL_EPISODE_FIELDS", "RESIDUAL_EPISODE_DTYPE", "RESIDUAL_VECTOR_INFO_FIELDS",
             "RESIDUAL_VECTOR_INFO_DTYPE"]
 
 #: Entries of FJMResidual-v0's float64 observation (``len(fjm_agents.residual_env.OBSERVATION_NAMES)``;
 #: ``tests/test_residual_vector_env.py`` keeps the two equal).
 RESIDUAL_OBSERVATION_SIZE = 14
 
-#: What every copy of one :class:`fjm_agents.residual_vector_env.FJMResidualVectorEnv` shares,
-#: ``(name, dtype, shape, unit, meaning)``: the env's reward weights and residual settings.
-RESIDUAL_VECTOR_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+#: What one FJMResidual-v0 env (and every copy of one
+#: :class:`fjm_agents.residual_vector_env.FJMResidualVectorEnv`) holds constant over its agent
+#: steps, ``(name, dtype, shape, unit, meaning)``: the base controller, the sensor, the residual's
+#: settings and the reward's weights.
+RESIDUAL_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("c", CONSTANTS_DTYPE, (), "", "the base controller's constants (CONSTANTS_DTYPE; all zero for base='none')"),
+    ("sensor", SENSOR, (), "", "the measurement model (fjm_gym.records.SENSOR), set at each reset"),
+    ("kind", np.int64, (), "", "the base controller's id (fjm_agents.controller_ids)"),
+    ("u_max", np.float64, (), "N·m", "torque of the action 1"),
+    ("action_every", np.int64, (), "", "control steps per agent step"),
+    ("channel", np.int64, (), "", "where the residual enters (fjm_agents.residual_channels.CHANNEL_*)"),
     ("residual_scale", np.float64, (), "res", "the residual of the action 1"),
+    ("filt_coef", np.float64, (), "1", "the action filter's coefficient 1 − exp(−dt/τ) (1: no filter)"),
+    ("k1", np.float64, (), "1/s", "the base's gain k1 (residual='k1-scale'; else 0)"),
+    ("k1_limit", np.float64, (), "rad/s", "the clip of the k1-scale residual on α1"),
     ("effort_weight", np.float64, (), "1", "weight of the action's square in the reward"),
     ("chatter_weight", np.float64, (), "1", "weight of the square of the action's change"),
     ("torque_weight", np.float64, (), "1", "weight of log10(1 + RMS torque / 1 N·m) (0: the term is not computed)"),
     ("error_floor", np.float64, (), "rad", "the RMS e1 of the reward's error term log10(1 + RMS e1 / error_floor)"),
     ("divergence_reward", np.float64, (), "1", "the reward of an agent step in which the plant diverged"),
-    ("max_steps", np.int64, (), "", "truncation after this many agent steps; -1: none"),
+    ("max_steps", np.int64, (), "",
+     "the vector env's truncation after this many agent steps; -1: none (FJMResidualEnv: gymnasium's TimeLimit counts)"),
     ("dt", np.float64, (), "s", "control period"),
     ("full_observation", np.int64, (), "", "1: observation='full' (14 entries); 0: 'reference' (6)"),
-    ("action_every", np.int64, (), "", "control steps per agent step"),
-    ("kind", np.int64, (), "", "the base controller's id (fjm_agents.controller_ids)"),
-    ("channel", np.int64, (), "", "where the residual enters (fjm_agents.residual_channels.CHANNEL_*)"),
-    ("filt_coef", np.float64, (), "1", "the action filter's coefficient 1 − exp(−dt/τ) (1: no filter)"),
-    ("k1", np.float64, (), "1/s", "the base's gain k1 (residual='k1-scale'; else 0)"),
-    ("k1_limit", np.float64, (), "rad/s", "the clip of the k1-scale residual on α1"),
-    ("u_max", np.float64, (), "N·m", "torque of the action 1"),
     # The compiled step reads the exponent 2.0 of the chatter penalty at run time: Python's
     # (a − a_prev) ** 2 is libm's pow, which a constant exponent would let LLVM make a product.
     ("chatter_exponent", np.float64, (), "1", "2.0"),
 )
 
-#: One copy's episode, what its agent steps advance in place besides the record arrays of the
-#: controller state and of :mod:`fjm_gym.records` (``(name, dtype, shape, unit, meaning)``).
-RESIDUAL_VECTOR_COPY_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+#: One FJMResidual-v0 episode, what its agent steps advance in place (``(name, dtype, shape, unit,
+#: meaning)``). The parts whose length varies (the disturbance and reference tables, the noise
+#: ring, the time-terms rows) stay float64 arrays beside it.
+RESIDUAL_EPISODE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("s", STATE_DTYPE, (), "", "the base controller's state (STATE_DTYPE), advanced at every control step"),
+    ("plant", PLANT, (), "", "the episode's plant (fjm_gym.records.PLANT), read only"),
+    ("act", ACTUATOR, (), "", "the actuator (fjm_gym.records.ACTUATOR), advanced like the state"),
+    ("out", TRUE_VALUES, (), "", "the true values at x (fjm_gym.records.TRUE_VALUES)"),
+    ("meas", MEASUREMENT, (), "", "the last measurement (fjm_gym.records.MEASUREMENT)"),
     ("x", np.float64, (4,), "rad, rad/s, rad, rad/s", "the true state [q, q̇, θ, θ̇]"),
     ("k", np.int64, (), "", "control step index of x (time k·dt)"),
-    ("elapsed", np.int64, (), "", "agent steps since the reset, as gymnasium.wrappers.TimeLimit counts them"),
-    ("n_dist", np.int64, (), "", "rows of the copy's disturbance table"),
-    ("n_ref", np.int64, (), "", "rows of the copy's reference table"),
-    ("noise_end", np.int64, (), "", "control steps whose noise rows the copy's ring holds (FJMResidualEnv._noise_end)"),
-    ("filt", np.float64, (1,), "res", "the residual applied at the last control step (the action filter's state)"),
+    ("elapsed", np.int64, (), "", "the vector env's agent steps since the reset, as gymnasium.wrappers.TimeLimit counts them"),
+    ("n_dist", np.int64, (), "", "rows of the episode's disturbance table"),
+    ("n_ref", np.int64, (), "", "rows of the episode's reference table"),
+    ("noise_end", np.int64, (), "", "control steps whose noise rows the episode's ring holds"),
+    ("filt", np.float64, (), "res", "the residual applied at the last control step (the action filter's state)"),
     ("prev_action", np.float64, (), "1", "the last agent action, clipped to [-1, 1] (0 after a reset)"),
     ("d_prev", np.float64, (2,), "rad/s², rad/s²", "the base's estimates d̂1, d̂2 at the last observation"),
     ("obs64", np.float64, (RESIDUAL_OBSERVATION_SIZE,), "1",
@@ -294,6 +307,6 @@ RESIDUAL_VECTOR_INFO_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str]
     ("diverged", np.bool_, (), "", "the plant diverged (terminated)"),
 )
 
-RESIDUAL_VECTOR_CONSTANTS_DTYPE = _dtype(RESIDUAL_VECTOR_CONSTANTS_FIELDS)
-RESIDUAL_VECTOR_COPY_DTYPE = _dtype(RESIDUAL_VECTOR_COPY_FIELDS)
+RESIDUAL_CONSTANTS_DTYPE = _dtype(RESIDUAL_CONSTANTS_FIELDS)
+RESIDUAL_EPISODE_DTYPE = _dtype(RESIDUAL_EPISODE_FIELDS)
 RESIDUAL_VECTOR_INFO_DTYPE = _dtype(RESIDUAL_VECTOR_INFO_FIELDS)

@@ -13,10 +13,8 @@ from gymnasium import spaces
 
 from fjm_gym.dynamics import time_terms_width
 from fjm_gym.env import FJMEnv, action_to_float
-from fjm_agents.residual_kernel import (
-    CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step, residual_observation,
-)
-from fjm_gym.records import MEASUREMENT, TRUE_VALUES
+from fjm_agents.records import RESIDUAL_CONSTANTS_DTYPE, RESIDUAL_EPISODE_DTYPE, copy_records
+from fjm_agents.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step
 from fjm_gym.step_kernel import NOISE_BLOCK, observe
 
 __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
@@ -240,28 +238,24 @@ class FJMResidualEnv(gym.Env):
         self.chatter_weight = float(chatter_weight)
         self.dt = inner.dt * self.action_every  # agent period (s)
         self.action_filter = float(action_filter)
-        self._channel = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]
         #: The action filter's per-control-step coefficient ``1 − exp(−dt/τ)`` (1: the action is held).
         self.action_filter_coef = -math.expm1(-inner.dt / self.action_filter) if self.action_filter > 0 else 1.0
-        self._filt = np.zeros(1)
 
         from fjm_agents import make_policy
         from fjm_agents.controller_kernels import KIND_IDS
         from fjm_agents.records import new_constants, new_state
 
         self._new_state = new_state
-        self._kind = KIND_IDS[base]
         if base == "none":
             if base_kwargs:
                 raise ValueError("base_kwargs must be empty with base='none'")
             self.base_policy = None
-            self._c = new_constants()
+            base_constants = new_constants()
         else:
             if base_kwargs is not None and not isinstance(base_kwargs, Mapping):
                 raise TypeError(f"base_kwargs must be a dict of the {base} controller's keywords or None, got {base_kwargs!r}")
             self.base_policy = make_policy(base, inner, **(base_kwargs or {}))
-            self._c = self.base_policy.constants
-        self._k1 = float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0
+            base_constants = self.base_policy.constants
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         n_obs = len(OBSERVATION_NAMES if observation == "full" else REFERENCE_OBSERVATION_NAMES)
         self.observation_space = spaces.Box(-10.0, 10.0, shape=(n_obs,), dtype=np.float32)
@@ -279,56 +273,93 @@ class FJMResidualEnv(gym.Env):
         top = 0.0 if reward_baseline == "none" else (math.log10(1 + math.pi / self.error_floor)
                                                      + self.torque_weight * math.log10(1 + inner.u_max))
         self.reward_range = (self.divergence_reward, top)
-        self._out = np.zeros(1, TRUE_VALUES)  # the true values at the current state (fjm_gym.records)
-        self._meas = np.zeros(1, MEASUREMENT)  # the last measurement
-        self._s = new_state(1)
-        self._k = 0
-        self._prev_action = 0.0
-        self._d_prev = np.zeros(2)
-        self._shadow: list[np.ndarray] | None = None  # reward_baseline='base': the base-only run
-        self._obs64 = np.zeros(len(OBSERVATION_NAMES))
+        # What the compiled agent step reads by name (fjm_agents.records): the constants, and the
+        # episode, made again at each reset; the tables beside it are set by reset.
+        consts = np.zeros(1, RESIDUAL_CONSTANTS_DTYPE)
+        for name, value in (
+                ("c", base_constants), ("kind", KIND_IDS[base]), ("u_max", inner.u_max),
+                ("action_every", self.action_every),
+                ("channel", {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]),
+                ("residual_scale", self.residual_scale), ("filt_coef", self.action_filter_coef),
+                ("k1", float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0),
+                ("k1_limit", self.k1_scale_limit), ("effort_weight", self.effort_weight),
+                ("chatter_weight", self.chatter_weight), ("torque_weight", self.torque_weight),
+                ("error_floor", self.error_floor), ("divergence_reward", self.divergence_reward), ("max_steps", -1),
+                ("dt", inner.dt), ("full_observation", int(observation == "full")), ("chatter_exponent", 2.0)):
+            consts[name] = value
+        self._consts = consts
+        self._ep = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
+        self._ep["s"] = new_state(1)
+        self._shadow: np.ndarray | None = None  # reward_baseline='base': the base-only run's episode
+
+    # -- the episode's records (views: never kept, so that a copy of the env keeps them its own) --
+    @property
+    def _x(self) -> np.ndarray:
+        """The true state ``[q, q̇, θ, θ̇]`` (a view of the episode record's ``x``)."""
+        return self._ep["x"][0]
+
+    @property
+    def _k(self) -> int:
+        """The control step index of the state (time ``k·dt``)."""
+        return int(self._ep["k"][0])
+
+    @property
+    def _s(self) -> np.ndarray:
+        """The base controller's state (:data:`fjm_agents.records.STATE_DTYPE`, a view of length 1)."""
+        return self._ep["s"]
+
+    @property
+    def _out(self) -> np.ndarray:
+        """The true values at the state (:data:`fjm_gym.records.TRUE_VALUES`, a view of length 1)."""
+        return self._ep["out"]
+
+    @property
+    def _c(self) -> np.ndarray:
+        """The base controller's constants (:data:`fjm_agents.records.CONSTANTS_DTYPE`, a view of
+        length 1 of the env's constants: an edit changes the run)."""
+        return self._consts["c"]
 
     # -- helpers --------------------------------------------------------------------------------
-    def _ensure_noise(self, k_end: int) -> None:
-        """Make the noise ring hold the rows of control steps ``k … k_end − 1`` (``k`` the current
-        step): the env's own stream continued (:meth:`FJMEnv.draw_noise`), written over the rows
-        of steps already taken. The kernels read step ``k``'s row at ``k % len(ring)``, so the
-        table's size is fixed (one row when noise is off) however long the episode runs."""
-        ring = self._noise
+    def _fill_noise(self, ring: np.ndarray, k: int, noise_end: int, k_end: int) -> int:
+        """Make the noise ring ``ring`` hold the rows of control steps ``k … k_end − 1`` (``k`` the
+        current step, ``noise_end`` the step after the last row it holds): the env's own stream
+        continued (:meth:`FJMEnv.draw_noise`), written over the rows of steps already taken; returns
+        the new ``noise_end``. The kernels read step ``k``'s row at ``k % len(ring)``, so the
+        table's size is fixed (one row when noise is off) however long the episode runs. The
+        vector env calls it with its copy's ring."""
         size = ring.shape[0]
-        if not self._noisy or k_end <= self._noise_end:
-            return
-        if k_end - self._k > size:
-            raise RuntimeError(f"internal: {k_end - self._k} noise rows needed, the ring holds {size}")
-        rows = self.fjm.draw_noise(k_end - self._noise_end)
-        idx = np.arange(self._noise_end, k_end) % size
-        ring[idx] = rows
-        self._noise_end = k_end
+        if not self._noisy or k_end <= noise_end:
+            return noise_end
+        if k_end - k > size:
+            raise RuntimeError(f"internal: {k_end - k} noise rows needed, the ring holds {size}")
+        rows = self.fjm.draw_noise(k_end - noise_end)
+        ring[np.arange(noise_end, k_end) % size] = rows
+        return k_end
+
+    def _ensure_noise(self, k_end: int) -> None:
+        """:meth:`_fill_noise` on the env's own ring and episode."""
+        if self._noisy:
+            ep = self._ep
+            ep["noise_end"] = self._fill_noise(self._noise, self._k, int(ep["noise_end"][0]), k_end)
 
     def _new_noise_ring(self) -> None:
         """The noise ring of a new episode: rows of steps 0 … size − 1 (the reset observation's row 0 first)."""
         self._noisy = bool(np.any(self._noise_std > 0))
         size = max(NOISE_BLOCK, self.action_every) if self._noisy else 1
         self._noise = np.zeros((size, 4))
-        self._noise_end = 0
+        self._ep["noise_end"] = 0
         self._ensure_noise(size)
 
-    def _run(self, n: int, target: float = 0.0, prev_action: float = 0.0, base_only: bool = False):
-        """Advance ``n`` control steps with the agent's residual ``target`` held (through the action
-        filter and the channel of :func:`fjm_agents.residual_kernel.residual_inputs`), and refresh the
-        observation buffer, in one compiled call. ``base_only``: no residual at all (the run up to
-        a snapshot start), leaving the action filter's state alone."""
+    def _run(self, n: int, action: float, obs: np.ndarray, base_only: bool = False) -> tuple:
+        """Advance ``n`` control steps with the agent's ``action`` held (its residual through the
+        action filter and the channel of :func:`fjm_agents.residual_kernel.residual_inputs`), and
+        write the observation into ``obs`` (float32, shape ``(1, observation size)``), in one
+        compiled call (:func:`fjm_agents.residual_kernel.residual_agent_step`, whose tuple it
+        returns). ``base_only``: no residual at all (the run up to a snapshot start, a reset's
+        observation with ``n`` 0), leaving the action filter's state and the previous action alone."""
         self._ensure_noise(self._k + n)
-        if base_only:
-            channel, filt, coef = CHANNEL_ALPHA1, np.zeros(1), 1.0
-        else:
-            channel, filt, coef = self._channel, self._filt, self.action_filter_coef
-        result = residual_agent_step(self._kind, self._s, self._c, self._u_max, self._plant, self._sensor, self._act,
-                                     self._x, self._k, *self._tables, self._noise, self._no_terms, self._scratch, n,
-                                     channel, target, filt, coef, self._k1, self.k1_scale_limit, self._out, self._meas,
-                                     self._d_prev, prev_action, self.residual_scale, self._obs64, 0)
-        self._k += result[0]
-        return result
+        return residual_agent_step(self._consts, self._ep, 0, *self._tables, self._noise, self._no_terms, self._scratch,
+                                   n, action, base_only, obs)
 
     # -- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -348,24 +379,25 @@ class FJMResidualEnv(gym.Env):
         super().reset(seed=seed)
         _, info = self.fjm.reset(seed=seed, options=options or None)
         ki = self.fjm.kernel_inputs()
-        self._x = ki["x"]
-        self._act = ki["act"]  # the actuator (fjm_gym.actuator), at rest: advanced like the state
-        self._u_max = ki["u_max"]
+        dist, ref = ki["dist_terms"], ki["ref_terms"]
+        ep = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
+        ep["s"] = self._new_state(1)
+        ep["plant"] = ki["plant"]  # the records of the plant and the actuator (fjm_gym.records), at rest
+        ep["act"] = ki["act"]
+        ep["x"] = ki["x"]
+        ep["n_dist"], ep["n_ref"] = dist.shape[0], ref.shape[0]
+        self._ep = ep
+        self._consts["sensor"] = ki["sensor"]
         self._noise_std = ki["noise_std"]
-        self._sensor = ki["sensor"]  # the records of the sensor and the plant (fjm_gym.records), length 1
-        self._plant = ki["plant"]
-        self._tables = (ki["dist_terms"], ki["ref_terms"])
+        self._tables = (dist, ref)
         self._new_noise_ring()
         width = time_terms_width(ki["substeps"])
         self._no_terms = np.zeros((0, width))  # no shared time-only terms: each control step computes its own ...
         self._scratch = np.zeros(width)  # ... here
-        self._s = self._new_state(1)
-        self._k = 0
-        self._prev_action = 0.0
-        self._filt[0] = 0.0
-        observe(self._plant[0], 0.0, self._x, *self._tables, self._out[0])
-        self._meas["x"] = self._out["x"]
-        self._meas["ref"] = self._out["ref"]
+        observe(ep["plant"][0], 0.0, ep["x"][0], dist, ref, ep["out"][0])
+        ep["meas"]["x"] = ep["out"]["x"]
+        ep["meas"]["ref"] = ep["out"]["ref"]
+        obs = np.empty((1, self.observation_space.shape[0]), dtype=np.float32)
         if start_time is None and self.start == "snapshot":
             n_max = int(round(self.start_time_max / self.dt))
             start_time = self.np_random.integers(0, n_max + 1) * self.dt
@@ -373,39 +405,30 @@ class FJMResidualEnv(gym.Env):
             n = int(round(float(start_time) / self.fjm.dt))
             chunk = self._noise.shape[0] if self._noisy else n  # the ring covers one chunk at a time
             while n > 0:
-                done, diverged, _, _, _ = self._run(min(n, chunk), base_only=True)
+                done, diverged, *_ = self._run(min(n, chunk), 0.0, obs, base_only=True)
                 n -= done
                 if diverged:
                     raise RuntimeError(f"the base controller alone diverged before the start time {start_time} s")
-        self._d_prev[:] = self._s[0]["sig"]["d1_hat"], self._s[0]["sig"]["d2_hat"]
+        sig = ep["s"]["sig"]
+        ep["d_prev"] = np.concatenate([sig["d1_hat"], sig["d2_hat"]])
         if self.reward_baseline == "base":  # the shadow base-only run starts from this state
-            self._shadow = [self._s.copy(), self._x.copy(), self._out.copy(), self._meas.copy(), self._d_prev.copy(),
-                            np.zeros_like(self._obs64), self._act.copy()]
-        residual_observation(self._meas["x"][0], self._out["ref"][0], self._s, self._d_prev, 0.0, self._obs64)
+            self._shadow = copy_records(ep)
+        self._run(0, 0.0, obs, base_only=True)  # the observation, with the previous action 0
         info = {"time": self._k * self.fjm.dt, "params": self.fjm.true_params}
         if self.render_mode == "human":  # the episode's first frame (at the snapshot's time), as FJM-v0's reset shows it
             self.fjm.restart_rendering()
             self.render()
-        return self._agent_observation(), info
-
-    def _agent_observation(self) -> np.ndarray:
-        """The float32 observation of the ``observation`` option (the full one is computed by the kernel)."""
-        if self.observation == "full":
-            return self._obs64.astype(np.float32)
-        r = self._out["ref"][0]
-        obs = np.array([r[0], r[1], r[2], r[3] / 10.0, r[4] / 100.0, self._obs64[13]])
-        return np.clip(obs, -10.0, 10.0).astype(np.float32)
+        return obs[0], info
 
     def _run_shadow(self, k0: int, n: int):
         """Advance the shadow base-only run over the agent step that started at ``k0`` (the same
         noise rows); ``(Σ e1², Σ u²)`` over its ``n`` control steps, or None once it diverged."""
         if self._shadow is None:
             return None
-        s, x, out, meas, d_prev, obs, act = self._shadow
-        done, diverged, sum_e2, _, sum_u2 = residual_agent_step(
-            self._kind, s, self._c, self._u_max, self._plant, self._sensor, act, x, k0, *self._tables, self._noise,
-            self._no_terms, self._scratch, n, CHANNEL_ALPHA1, 0.0, np.zeros(1), 1.0, 0.0, math.inf, out, meas, d_prev, 0.0,
-            1.0, obs, 0)
+        self._shadow["k"] = k0
+        done, diverged, sum_e2, _, sum_u2, *_ = residual_agent_step(
+            self._consts, self._shadow, 0, *self._tables, self._noise, self._no_terms, self._scratch, n, 0.0, True,
+            np.empty((1, self.observation_space.shape[0]), dtype=np.float32))
         if diverged:
             self._shadow = None
             return None
@@ -414,9 +437,9 @@ class FJMResidualEnv(gym.Env):
     def step(self, action):
         a = action_to_float(action)
         res = a * self.residual_scale
-        k0 = self._k
-        done, diverged, sum_e2, max_e, sum_u2 = self._run(self.action_every, res, a)
-        penalty = self.effort_weight * a * a + self.chatter_weight * (a - self._prev_action) ** 2
+        k0 = self._k if self._shadow is not None else 0
+        obs = np.empty((1, self.observation_space.shape[0]), dtype=np.float32)
+        done, diverged, sum_e2, max_e, sum_u2, penalty, e1, torque, k = self._run(self.action_every, a, obs)
         if diverged:
             reward = self.divergence_reward
             e_rms = float("nan")
@@ -432,16 +455,13 @@ class FJMResidualEnv(gym.Env):
             reward = -error_term - penalty
             if self.torque_weight:
                 reward -= self.torque_weight * torque_term
-        self._prev_action = a
-        obs = self._agent_observation()
         info = {
-            "time": self._k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": float(self._out[0]["e1"]),
-            "torque": float(self._s[0]["sig"]["torque"]), "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res,
-            "diverged": diverged,
+            "time": k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": e1, "torque": torque,
+            "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res, "diverged": diverged,
         }
         if self.render_mode == "human":
             self.render()
-        return obs, float(reward), diverged, False, info
+        return obs[0], float(reward), diverged, False, info
 
     @property
     def time(self) -> float:

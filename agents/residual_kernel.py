@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from fjm_agents.closed_loop_step import closed_loop_step
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_inputs
 from fjm_gym._jit import njit, njit_inline
@@ -12,42 +14,56 @@ from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms
 
 __all__ = ["CHANNEL_ALPHA1", "CHANNEL_TORQUE", "CHANNEL_K1_SCALE", "residual_inputs", "residual_control_steps",
-           "residual_observation", "residual_agent_step"]
+           "residual_observation", "agent_observation", "residual_agent_step"]
 
 
 @njit_inline
-def residual_control_steps(kind, s, c, u_max, plant, sensor, act, x, k0, dist_terms, ref_terms, noise, terms, scratch, n,
-                           channel, target, filt, filt_coef, k1, k1_limit, out, meas):
-    """Run ``n`` control steps from step ``k0`` with the agent's residual ``target`` held.
+def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n, target, base_only):
+    """Run ``n`` control steps of episode ``e`` with the agent's residual ``target`` held.
 
-    ``plant``, ``sensor``, ``act``, ``out`` and ``meas`` are records (:mod:`fjm_gym.records`: the
-    env's plant, sensor and actuator, the last two advanced like the state ``x``), and so are ``s``
-    and ``c`` (:mod:`fjm_agents.records`: the base controller's state, advanced, and its
-    constants). ``out`` holds
-    the true values at step ``k0`` (true state, reference, ...) and is advanced; ``meas`` receives
-    the last measurement (measured state, reference). ``noise`` is a ring buffer: step ``k`` reads
-    row ``k % len(noise)``, which must hold row ``k`` of the env's noise stream (the caller keeps
-    the table bounded that way). ``terms`` holds the time-only terms of steps ``0 … len(terms) − 1``
-    (:func:`fjm_gym.dynamics.fill_time_terms`, shared by the vector env's copies; zero rows: none),
-    later steps compute theirs into ``scratch`` (:func:`fjm_gym.dynamics.time_terms_width` floats):
-    the same kernel with the same arguments, so the same numbers. ``filt[0]`` is the applied
-    action, advanced at every control step by :func:`fjm_agents.residual_channels.residual_inputs`
-    with ``channel, filt_coef, k1, k1_limit``. Each step is the one closed-loop step
-    (:func:`fjm_agents.closed_loop_step.closed_loop_step`), i.e. exactly
-    ``env.step(base.predict(obs))`` of FJM-v0 (same kernels, same noise row ``k``), with the
-    residual entering the base controller. Returns ``(steps done, diverged, Σ e1², max |e1|, Σ u²)``
-    over the true ``e1`` and the torque the plant received at each step.
+    :param g: the env's constants, a :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record
+        (the base controller ``g.c``, ``g.kind``, the sensor ``g.sensor``, the residual's channel,
+        action filter and k1-scale terms).
+    :param e: the episode, a :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` record, advanced
+        in place: the state ``e.x``, the base's state ``e.s``, the actuator ``e.act``, the true
+        values ``e.out`` (at step ``e.k`` on entry), the last measurement ``e.meas`` and the
+        applied residual ``e.filt`` (not ``e.k``: the caller adds the steps done).
+    :param dist_terms, ref_terms: the episode's disturbance and reference tables.
+    :param noise: a ring buffer: step ``k`` reads row ``k % len(noise)``, which must hold row
+        ``k`` of the env's noise stream (the caller keeps the table bounded that way).
+    :param terms, scratch: the time-only terms of steps ``0 … len(terms) − 1``
+        (:func:`fjm_gym.dynamics.fill_time_terms`, shared by the vector env's copies; zero rows:
+        none); later steps compute theirs into ``scratch``
+        (:func:`fjm_gym.dynamics.time_terms_width` floats): the same kernel with the same
+        arguments, so the same numbers.
+    :param target: the agent's residual (res: the channel's unit), reaching the base through
+        the action filter and the channel (:func:`fjm_agents.residual_channels.residual_inputs`).
+    :param base_only: no residual at all (a reset's run-up to a snapshot start, the shadow run of
+        ``reward_baseline="base"``): the residual 0 on α1, held, and ``e.filt`` left alone.
+
+    Each step is the one closed-loop step (:func:`fjm_agents.closed_loop_step.closed_loop_step`),
+    i.e. exactly ``env.step(base.predict(obs))`` of FJM-v0 (same kernels, same noise row ``k``),
+    with the residual entering the base controller. Returns ``(steps done, diverged, Σ e1², max
+    |e1|, Σ u²)`` over the true ``e1`` and the torque the plant received at each step.
 
     Inlined into :func:`residual_agent_step`, which hands it borrowed views of its arrays
     (:mod:`fjm_gym._views`).
     """
+    if base_only:
+        channel, filt_coef, k1, k1_limit, applied = CHANNEL_ALPHA1, 1.0, 0.0, math.inf, 0.0
+    else:
+        channel, filt_coef, k1, k1_limit, applied = g.channel, g.filt_coef, g.k1, g.k1_limit, e.filt
+    plant = e.plant
+    x = e.x
     sum_e2 = 0.0
     max_e = 0.0
     sum_u2 = 0.0
     n_shared = terms.shape[0]
     n_noise = noise.shape[0]
-    applied = filt[0]
+    k0 = e.k
     b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, plant.dist_scale)
+    done = n
+    diverged = False
     for j in range(n):
         k = k0 + j
         if k < n_shared:
@@ -56,18 +72,19 @@ def residual_control_steps(kind, s, c, u_max, plant, sensor, act, x, k0, dist_te
             row = scratch
             step_time_terms(k, plant.dt, plant.n_sub, dist_terms, ref_terms, row)
         diverged, u, applied, b1, b2 = closed_loop_step(
-            kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, k % n_noise,
+            g.kind, e.s, g.c, g.u_max, plant, g.sensor, e.act, x, e.out, e.meas, noise, k % n_noise,
             channel, target, applied, filt_coef, k1, k1_limit, dist_terms, row, b1, b2)
         if diverged:
-            filt[0] = applied
-            return j, True, sum_e2, max_e, sum_u2
+            done = j
+            break
         sum_u2 += u * u
-        e1 = out.e1
+        e1 = e.out.e1
         sum_e2 += e1 * e1
         if abs(e1) > max_e:
             max_e = abs(e1)
-    filt[0] = applied
-    return n, False, sum_e2, max_e, sum_u2
+    if not base_only:
+        e.filt = applied
+    return done, diverged, sum_e2, max_e, sum_u2
 
 
 @njit
@@ -75,12 +92,18 @@ def _slog(x):
     return math.copysign(math.log1p(abs(x)), x)
 
 
-@njit
-def residual_observation(meas, ref, s, d_prev, prev_action, obs):
-    """Fill the agent's observation (:data:`fjm_agents.residual_env.OBSERVATION_NAMES`), clipped to ±10,
-    and store the current estimates in ``d_prev`` for the next call (``meas``: the measured state,
-    ``ref``: the reference)."""
-    sig = s[0].sig
+@njit_inline
+def residual_observation(e, shown):
+    """Fill episode ``e``'s observation ``e.obs64`` (:data:`fjm_agents.residual_env.OBSERVATION_NAMES`)
+    from its last measurement ``e.meas``, its reference ``e.out.ref`` and its base's signals
+    ``e.s.sig``, clipped to ±10, with ``shown`` as the previous action, and store the current
+    estimates in ``e.d_prev`` for the next call (``e``: a
+    :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` record)."""
+    meas = e.meas.x
+    ref = e.out.ref
+    sig = e.s.sig
+    d_prev = e.d_prev
+    obs = e.obs64
     d1 = sig.d1_hat
     d2 = sig.d2_hat
     # With encoders the speeds are not measured (NaN, fjm_gym.sensors): the base's observer
@@ -100,7 +123,7 @@ def residual_observation(meas, ref, s, d_prev, prev_action, obs):
     obs[10] = _slog((d1 - d_prev[0]) / 1e-2)
     obs[11] = _slog((d2 - d_prev[1]) / 1e-1)
     obs[12] = _slog(sig.torque_command)
-    obs[13] = prev_action
+    obs[13] = shown
     for i in range(obs.shape[0]):
         if obs[i] > 10.0:
             obs[i] = 10.0
@@ -110,18 +133,52 @@ def residual_observation(meas, ref, s, d_prev, prev_action, obs):
     d_prev[1] = d2
 
 
-@njit
-def residual_agent_step(kind, s, c, u_max, plant, sensor, act, x, k0, dist_terms, ref_terms, noise, terms, scratch, n,
-                        channel, target, filt, filt_coef, k1, k1_limit, out, meas, d_prev, prev_action, action_scale, obs,
-                        copy):
-    """One agent step in one call: :func:`residual_control_steps` then :func:`residual_observation`.
+@njit_inline
+def agent_observation(g, e, obs, i):
+    """Row ``i`` of ``obs`` (float32): the agent's observation of episode ``e`` for the env's
+    ``observation`` option (``g.full_observation``): the full one, ``e.obs64`` rounded to float32,
+    or the reference one (:data:`fjm_agents.residual_env.REFERENCE_OBSERVATION_NAMES`: y_d, ẏ_d,
+    ÿ_d, y_d⁽³⁾/10, y_d⁽⁴⁾/100, the previous action), clipped to ±10."""
+    o64 = e.obs64
+    if g.full_observation != 0:
+        for m in range(obs.shape[1]):
+            obs[i, m] = np.float32(o64[m])
+    else:
+        y = e.out.ref
+        obs[i, 0] = np.float32(min(max(y[0], -10.0), 10.0))
+        obs[i, 1] = np.float32(min(max(y[1], -10.0), 10.0))
+        obs[i, 2] = np.float32(min(max(y[2], -10.0), 10.0))
+        obs[i, 3] = np.float32(min(max(y[3] / 10.0, -10.0), 10.0))
+        obs[i, 4] = np.float32(min(max(y[4] / 100.0, -10.0), 10.0))
+        obs[i, 5] = np.float32(min(max(o64[13], -10.0), 10.0))
 
-    ``s``, ``plant``, ``act``, ``out``, ``meas`` are record arrays (:mod:`fjm_agents.records`,
-    :mod:`fjm_gym.records`) of which the records of ``copy`` are used (0 for one env; the vector
-    env passes its arrays of all copies, as a slice per copy would cost reference counting);
-    ``c`` and ``sensor`` have length 1.
-    The observation's "previous action" is ``prev_action`` when the action is held
-    (``filt_coef`` 1), else the applied action at the step's end, ``filt[0] / action_scale``.
+
+@njit
+def residual_agent_step(consts, episodes, i, dist_terms, ref_terms, noise, terms, scratch, n, action, base_only, obs):
+    """One agent step of episode ``i`` in one call: :func:`residual_control_steps`, then the
+    observation (:func:`residual_observation`, :func:`agent_observation`) and the action's
+    penalty; ``e.k`` is advanced by the steps done and ``e.prev_action`` becomes ``action``.
+
+    :param consts: an array of one :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record.
+    :param episodes: an array of :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` records
+        (one for FJMResidualEnv; the vector env passes all its copies' with the copy's index
+        ``i``, as a slice per copy would cost reference counting), of which record ``i`` is
+        advanced.
+    :param dist_terms, ref_terms, noise, terms, scratch: the episode's tables, as
+        :func:`residual_control_steps` takes them.
+    :param n: control steps (``action_every`` for an agent step; 0: only the observation, a reset's).
+    :param action: the agent's action in [-1, 1]; the residual is ``action·residual_scale``.
+    :param base_only: the base controller alone (:func:`residual_control_steps`); the observation
+        then shows the previous action 0, and neither ``e.filt`` nor ``e.prev_action`` changes
+        (penalty 0).
+    :param obs: float32 observations, one row per episode: row ``i`` is written.
+    :returns: ``(steps done, diverged, Σ e1², max |e1|, Σ u², penalty, e1, torque, k)``: those of
+        :func:`residual_control_steps`, the reward's action penalty ``effort_weight·a² +
+        chatter_weight·(a − a_prev)²``, and the true ``e1`` (rad), the base's torque
+        ``sig.torque`` (N·m) and the step index ``e.k`` at the end.
+
+    The observation's "previous action" is ``action`` when the action is held (``filt_coef`` 1),
+    else the applied action at the step's end, ``e.filt / residual_scale``.
 
     Every plain array must be C-contiguous: the control steps read borrowed views of them
     (:mod:`fjm_gym._views`). Needed: without them numba counts references to the arrays at every
@@ -129,15 +186,31 @@ def residual_agent_step(kind, s, c, u_max, plant, sensor, act, x, k0, dist_terms
     two loaded cores, load 4.7, before the controller's state became a record): 398 ns before
     (plain arrays, time-only terms computed at each step), 442 ns with the vector env's shared
     time-only terms but plain arrays, 244 ns with views but without the shared terms, 181 ns with
-    both (``python benchmarks/bench_residual_vector.py`` measures the last).
+    both (``python benchmarks/bench_residual_vector.py`` measures the last). The records
+    (:mod:`fjm_agents.records`) need no view: a record and its nested fields point into their
+    array without a reference count.
     """
-    plant, sensor, act, out, meas = plant[copy], sensor[0], act[copy], out[copy], meas[copy]
-    state, x, filt = s[copy], borrow(x), borrow(filt)
-    noise, dist_terms, ref_terms = borrow_matrix(noise), borrow_matrix(dist_terms), borrow_matrix(ref_terms)
-    terms, scratch = borrow_matrix(terms), borrow(scratch)
+    g = consts[0]
+    e = episodes[i]
+    target = 0.0 if base_only else action * g.residual_scale
     done, diverged, sum_e2, max_e, sum_u2 = residual_control_steps(
-        kind, state, c[0], u_max, plant, sensor, act, x, k0, dist_terms, ref_terms, noise, terms, scratch, n, channel,
-        target, filt, filt_coef, k1, k1_limit, out, meas)
-    shown = prev_action if filt_coef == 1.0 else filt[0] / action_scale
-    residual_observation(meas.x, out.ref, s[copy:copy + 1], borrow(d_prev), shown, borrow(obs))
-    return done, diverged, sum_e2, max_e, sum_u2
+        g, e, borrow_matrix(dist_terms), borrow_matrix(ref_terms), borrow_matrix(noise), borrow_matrix(terms),
+        borrow(scratch), n, target, base_only)
+    e.k += done
+    if base_only:
+        shown = 0.0
+    elif g.filt_coef == 1.0:
+        shown = action
+    else:
+        shown = e.filt / g.residual_scale
+    residual_observation(e, shown)
+    agent_observation(g, e, obs, i)
+    penalty = 0.0
+    if not base_only:
+        # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last
+        # bit for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from
+        # making pow(x, 2.0) a product.
+        penalty = g.effort_weight * action * action + g.chatter_weight * math.pow(action - e.prev_action,
+                                                                                  g.chatter_exponent)
+        e.prev_action = action
+    return done, diverged, sum_e2, max_e, sum_u2, penalty, e.out.e1, e.s.sig.torque, e.k

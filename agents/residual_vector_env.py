@@ -12,11 +12,10 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numba import prange
 
-from fjm_agents.records import RESIDUAL_VECTOR_CONSTANTS_DTYPE, RESIDUAL_VECTOR_COPY_DTYPE, RESIDUAL_VECTOR_INFO_DTYPE
+from fjm_agents.records import RESIDUAL_EPISODE_DTYPE, RESIDUAL_VECTOR_INFO_DTYPE
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_agents.residual_kernel import residual_agent_step
 from fjm_gym import EPISODE_STEPS
-from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, TRUE_VALUES
 from fjm_gym._views import borrow_block, borrow_matrix, borrow_row
 from fjm_gym.disturbances import is_random_disturbance
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
@@ -40,23 +39,21 @@ UNSUPPORTED_OPTIONS = {
 _INFO_KEYS = RESIDUAL_VECTOR_INFO_DTYPE.names
 
 
-def _agent_steps(actions, skip, copies, consts, s, c, plant, sensor, act, out, meas, dist, ref, noise, shared, scratch,
-                 obs, rew, info, terminated, truncated):
+def _agent_steps(actions, skip, copies, consts, dist, ref, noise, shared, scratch, obs, rew, info, terminated,
+                 truncated):
     """One FJMResidual-v0 agent step of every copy ``i`` with ``skip[i]`` False: the env's own
     agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, ``action_every`` control
-    steps of the one closed-loop step) on the copy's records and rows, then
-    ``FJMResidualEnv.step``'s reward, observation and info, in the same operations. Compiled for
-    one core and for all cores (:func:`fjm_gym.vector_env.serial_and_parallel`).
+    steps of the one closed-loop step, the observation and the action's penalty) on the copy's
+    record and rows, then ``FJMResidualEnv.step``'s reward and info, in the same operations.
+    Compiled for one core and for all cores (:func:`fjm_gym.vector_env.serial_and_parallel`).
 
     :param actions: one float64 action per copy (read for the copies stepped).
     :param skip: bool per copy: not stepped (the copies Gymnasium's next-step autoreset resets).
-    :param copies: the copies' records (:data:`fjm_agents.records.RESIDUAL_VECTOR_COPY_DTYPE`: state,
-        step counters, action filter, last estimates and observation), advanced in place.
-    :param consts: one :data:`fjm_agents.records.RESIDUAL_VECTOR_CONSTANTS_DTYPE` record.
-    :param s, plant, act, out, meas: one record per copy, as ``residual_agent_step`` takes them:
-        the base controller's state (:data:`fjm_agents.records.STATE_DTYPE`), the plant, the
-        actuator, the true values, the measurement (:mod:`fjm_gym.records`).
-    :param c, sensor: one record for all copies: the base controller's constants, the sensor.
+    :param copies: the copies' episodes (:data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE`: the
+        base controller's state, the plant's records, the state, step counters, action filter,
+        last estimates and observation), advanced in place.
+    :param consts: one :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record (the base
+        controller's constants, the sensor, the residual's settings and the reward's weights).
     :param dist, ref, noise: the copies' disturbance and reference tables ``(n, rows, 5)``,
         ``(n, rows, 4)`` and noise rings ``(n, rows, 4)``.
     :param shared, scratch: the time-only terms of the first ``len(shared)`` control steps,
@@ -68,8 +65,8 @@ def _agent_steps(actions, skip, copies, consts, s, c, plant, sensor, act, out, m
     The copies' rows of the plain arrays are passed as borrowed views (:mod:`fjm_gym._views`),
     the record arrays whole with the copy's index: a slice per copy would cost reference
     counting (atomic operations) for each of them. The record fields are written in this body
-    only (numba's parallel lowering lost writes to a record's array fields made in an inlined
-    callee, :func:`fjm_gym.vector_env._step_copies`); ``residual_agent_step`` is a call.
+    or in ``residual_agent_step``, a call, not inlined (numba's parallel lowering lost writes to
+    a record's array fields made in an inlined callee, :func:`fjm_gym.vector_env._step_copies`).
 
     Returns the first copy whose action is not finite (then nothing was changed), or −1.
     """
@@ -87,19 +84,9 @@ def _agent_steps(actions, skip, copies, consts, s, c, plant, sensor, act, out, m
             a = -1.0
         elif a > 1.0:
             a = 1.0
-        scale = g.residual_scale
-        res = a * scale
-        o64 = r.obs64
-        done, diverged, sum_e2, max_e, sum_u2 = residual_agent_step(
-            g.kind, s, c, g.u_max, plant, sensor, act, r.x, r.k, borrow_block(dist, i, r.n_dist),
-            borrow_block(ref, i, r.n_ref), borrow_block(noise, i, noise.shape[1]), shared_b, borrow_row(scratch, i),
-            g.action_every, g.channel, res, r.filt, g.filt_coef, g.k1, g.k1_limit, out, meas, r.d_prev, a, scale,
-            o64, i)
-        r.k += done
-        # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last bit
-        # for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from making
-        # pow(x, 2.0) a product.
-        penalty = g.effort_weight * a * a + g.chatter_weight * math.pow(a - r.prev_action, g.chatter_exponent)
+        done, diverged, sum_e2, max_e, sum_u2, penalty, e1, torque, k = residual_agent_step(
+            consts, copies, i, borrow_block(dist, i, r.n_dist), borrow_block(ref, i, r.n_ref),
+            borrow_block(noise, i, noise.shape[1]), shared_b, borrow_row(scratch, i), g.action_every, a, False, obs)
         torque_w = g.torque_weight
         if diverged:
             reward = g.divergence_reward
@@ -111,27 +98,15 @@ def _agent_steps(actions, skip, copies, consts, s, c, plant, sensor, act, out, m
             reward = -error_term - penalty
             if torque_w != 0.0:
                 reward -= torque_w * torque_term
-        r.prev_action = a
         rew[i] = reward
-        if g.full_observation != 0:
-            for m in range(obs.shape[1]):
-                obs[i, m] = np.float32(o64[m])
-        else:  # observation="reference": y_d, ẏ_d, ÿ_d, y_d⁽³⁾/10, y_d⁽⁴⁾/100, the previous action
-            y = out[i].ref
-            obs[i, 0] = np.float32(min(max(y[0], -10.0), 10.0))
-            obs[i, 1] = np.float32(min(max(y[1], -10.0), 10.0))
-            obs[i, 2] = np.float32(min(max(y[2], -10.0), 10.0))
-            obs[i, 3] = np.float32(min(max(y[3] / 10.0, -10.0), 10.0))
-            obs[i, 4] = np.float32(min(max(y[4] / 100.0, -10.0), 10.0))
-            obs[i, 5] = np.float32(min(max(o64[13], -10.0), 10.0))
         inf = info[i]
-        inf.time = r.k * g.dt
+        inf.time = k * g.dt
         inf.e1_rms = e_rms
         inf.e1_max = max_e
-        inf.e1 = out[i].e1
-        inf.torque = s[i].sig.torque
+        inf.e1 = e1
+        inf.torque = torque
         inf.torque_rms = math.sqrt(sum_u2 / max(done, 1))
-        inf.residual = res
+        inf.residual = a * g.residual_scale
         inf.diverged = diverged
         r.elapsed += 1
         terminated[i] = diverged
@@ -261,19 +236,10 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         self.action_space = batch_space(self.single_action_space, n)
         self.reward_range = first.reward_range
 
-        consts = np.zeros(1, RESIDUAL_VECTOR_CONSTANTS_DTYPE)
-        for name, value in (
-                ("residual_scale", first.residual_scale), ("effort_weight", first.effort_weight),
-                ("chatter_weight", first.chatter_weight), ("torque_weight", first.torque_weight),
-                ("error_floor", first.error_floor), ("divergence_reward", first.divergence_reward),
-                ("max_steps", -1 if self.max_episode_steps is None else self.max_episode_steps),
-                ("dt", first.fjm.dt), ("full_observation", int(first.observation == "full")),
-                ("action_every", first.action_every), ("kind", first._kind), ("channel", first._channel),
-                ("filt_coef", first.action_filter_coef), ("k1", first._k1), ("k1_limit", first.k1_scale_limit),
-                ("u_max", first.fjm.u_max), ("chatter_exponent", 2.0)):
-            consts[name] = value
-        self._consts = consts
-        self._c = first._c  # the base controller's constants: the same nominal model and gains in every copy
+        # The first copy's constants serve all (the same base controller, residual and reward;
+        # its sensor is set at the first reset), with the vector env's time limit.
+        self._consts = first._consts.copy()
+        self._consts["max_steps"] = -1 if self.max_episode_steps is None else self.max_episode_steps
         self._shared = _shared_time_terms(first, self.max_episode_steps)
         self._arrays: dict[str, np.ndarray] | None = None  # the copies' episodes, made at the first reset
         self._autoreset = np.zeros(n, dtype=bool)
@@ -285,10 +251,9 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         """The arrays of all copies, shaped after a reset copy ``env``."""
         n = self.num_envs
         dist, ref = env._tables
-        self._sensor = env._sensor.copy()
+        self._consts["sensor"] = env._consts["sensor"]  # the same measurement model in every copy
         self._arrays = {
-            "copy": np.zeros(n, RESIDUAL_VECTOR_COPY_DTYPE), "s": np.zeros(n, env._s.dtype), "plant": np.zeros(n, PLANT),
-            "act": np.zeros(n, ACTUATOR), "out": np.zeros(n, TRUE_VALUES), "meas": np.zeros(n, MEASUREMENT),
+            "copy": np.zeros(n, RESIDUAL_EPISODE_DTYPE),
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "ref": np.zeros((n, max(1, ref.shape[0]), 4)),
             "noise": np.zeros((n, *env._noise.shape)),
             "scratch": np.zeros((n, self._shared.shape[1])),  # each copy's time-only terms beyond the shared ones
@@ -306,14 +271,10 @@ class FJMResidualVectorEnv(NativeVectorEnv):
                 arr[name] = np.concatenate([arr[name], np.zeros((self.num_envs, table.shape[0] - arr[name].shape[1],
                                                                  width))], axis=1)
             arr[name][i, :table.shape[0]] = table
-            arr["copy"]["n_" + name][i] = table.shape[0]
-        for name in ("plant", "s", "act", "out", "meas", "noise"):
-            arr[name][i:i + 1] = getattr(env, "_" + name)
-        records = arr["copy"]
-        for name in ("x", "d_prev", "obs64", "filt", "k", "noise_end"):
-            records[name][i] = getattr(env, "_" + name)
-        records["prev_action"][i] = 0.0
-        records["elapsed"][i] = 0
+        arr["noise"][i] = env._noise
+        # the whole episode record (its n_dist, n_ref; prev_action, elapsed 0 after a reset), as bytes:
+        # numpy copies a nested record field by field, slowly
+        arr["copy"][i:i + 1].view(np.uint8)[:] = env._ep.view(np.uint8)
 
     def _ensure_noise(self, copies: np.ndarray) -> None:
         """Give each of ``copies`` the noise rows of its next agent step, drawn by its env
@@ -322,10 +283,8 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         records = arr["copy"]
         n = self.action_every
         for i in copies[records["noise_end"][copies] < records["k"][copies] + n]:
-            env = self._copies[i]
-            env._noise, env._k, env._noise_end = arr["noise"][i], int(records["k"][i]), int(records["noise_end"][i])
-            env._ensure_noise(env._k + n)
-            records["noise_end"][i] = env._noise_end
+            k = int(records["k"][i])
+            records["noise_end"][i] = self._copies[i]._fill_noise(arr["noise"][i], k, int(records["noise_end"][i]), k + n)
 
     @property
     def action_every(self) -> int:
@@ -363,9 +322,8 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         (``benchmarks/bench_residual_vector.py`` times it apart from ``step``.)"""
         arr = self._arrays
         return (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
-            actions, skip, arr["copy"], self._consts, arr["s"], self._c, arr["plant"], self._sensor, arr["act"],
-            arr["out"], arr["meas"], arr["dist"], arr["ref"], arr["noise"], self._shared, arr["scratch"], obs, rew,
-            info, terminated, truncated)
+            actions, skip, arr["copy"], self._consts, arr["dist"], arr["ref"], arr["noise"], self._shared,
+            arr["scratch"], obs, rew, info, terminated, truncated)
 
     def step(self, actions):
         a, skip = self._step_actions(actions)  # FJM-v0's rules for each action (types, shapes)
