@@ -357,7 +357,8 @@ class FJMResidualEnv(gym.Env):
         compiled call (:func:`fjm_agents.residual_kernel.residual_agent_step`, whose tuple it
         returns). ``base_only``: no residual at all (the run up to a snapshot start, a reset's
         observation with ``n`` 0), leaving the action filter's state and the previous action alone."""
-        self._ensure_noise(self._k + n)
+        if self._noisy:  # (without noise the ring is one row of zeros, and reading k costs a numpy call)
+            self._ensure_noise(self._k + n)
         return residual_agent_step(self._consts, self._ep, 0, *self._tables, self._noise, self._no_terms, self._scratch,
                                    n, action, base_only, obs)
 

@@ -187,11 +187,12 @@ class FJMResidualVectorEnv(NativeVectorEnv):
 
     ## State
 
-    Each copy's episode is one record of :data:`fjm_agents.records.RESIDUAL_VECTOR_COPY_DTYPE`
-    (state, step counters, action filter, last estimates and observation) beside one record per
-    copy of the base controller's state and of the plant's records (:mod:`fjm_gym.records`), which
-    the env's own agent step takes; the constants all copies share are one record of
-    :data:`fjm_agents.records.RESIDUAL_VECTOR_CONSTANTS_DTYPE`, the infos one record per copy of
+    Each copy's episode is one record of :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE`, the
+    record FJMResidual-v0 keeps of its own episode (the base controller's state, the plant's records
+    of :mod:`fjm_gym.records`, the state, step counters, action filter, last estimates and
+    observation), copied from the copy's ``FJMResidualEnv`` at each reset; the constants all copies
+    share are one record of :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` (the first copy's,
+    with the vector env's time limit), the infos one record per copy of
     :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE` (the info dict's entries are views of
     its fields). The compiled step reads them by name.
 

@@ -71,6 +71,40 @@ def test_records_match_the_env():
     assert RESIDUAL_VECTOR_INFO_DTYPE.names == tuple(info)  # the same keys, in the same order
 
 
+def test_episode_and_constants_records_nest_the_layers_records():
+    """One episode record holds the base controller's state and the plant layer's records by name,
+    the constants record the base's constants and the sensor; every field documented; the vector
+    env's copy after a reset is the single env's episode record, byte for byte."""
+    from fjm_agents import records
+    from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, SENSOR, TRUE_VALUES
+
+    for table in (records.RESIDUAL_CONSTANTS_FIELDS, records.RESIDUAL_EPISODE_FIELDS,
+                  records.RESIDUAL_VECTOR_INFO_FIELDS):
+        for name, dtype, shape, unit, meaning in table:
+            assert meaning.strip(), name
+    episode, consts = records.RESIDUAL_EPISODE_DTYPE, records.RESIDUAL_CONSTANTS_DTYPE
+    assert episode.names == tuple(row[0] for row in records.RESIDUAL_EPISODE_FIELDS)
+    assert episode.isalignedstruct and consts.isalignedstruct
+    assert [episode[name] for name in ("s", "plant", "act", "out", "meas")] == [
+        records.STATE_DTYPE, PLANT, ACTUATOR, TRUE_VALUES, MEASUREMENT]
+    assert consts["c"] == records.CONSTANTS_DTYPE and consts["sensor"] == SENSOR
+    vec = FJMResidualVectorEnv(2, scenario="paper-noise")
+    vec.reset(seed=4)
+    single = gym.make("FJMResidual-v0", scenario="paper-noise").unwrapped
+    single.reset(seed=5)  # copy 1's seed
+    assert vec._arrays["copy"][1:2].tobytes() == single._ep.tobytes()
+
+    def leaves(a, path=()):  # (field path, values) of every leaf field (padding bytes are not compared)
+        if a.dtype.names is None:
+            return [(path, a)]
+        return [leaf for name in a.dtype.names for leaf in leaves(a[name], path + (name,))]
+
+    for (path, ours), (_, theirs) in zip(leaves(vec._consts), leaves(single._consts), strict=True):
+        if path != ("max_steps",):  # the single env's constants, with the vector env's time limit
+            np.testing.assert_array_equal(ours, theirs, err_msg=str(path))
+    assert vec._consts["max_steps"][0] == 10000 and single._consts["max_steps"][0] == -1
+
+
 @pytest.mark.parametrize("make, error, match", [
     (lambda: FJMResidualVectorEnv(0), ValueError, "num_envs"),
     (lambda: FJMResidualVectorEnv(2, max_episode_steps=0), ValueError, "max_episode_steps"),
