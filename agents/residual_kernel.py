@@ -54,7 +54,7 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
     else:
         channel, filt_coef, k1, k1_limit, applied = g.channel, g.filt_coef, g.k1, g.k1_limit, e.filt
     plant = e.plant
-    x = e.x
+    x = borrow(e.x)  # (a record field too, but a C view of it is faster to index in the RK4 stages)
     sum_e2 = 0.0
     max_e = 0.0
     sum_u2 = 0.0
