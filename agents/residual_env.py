@@ -438,7 +438,6 @@ class FJMResidualEnv(gym.Env):
     def step(self, action):
         a = action_to_float(action)
         res = a * self.residual_scale
-        k0 = self._k if self._shadow is not None else 0
         obs = np.empty((1, self.observation_space.shape[0]), dtype=np.float32)
         done, diverged, sum_e2, max_e, sum_u2, penalty, e1, torque, k = self._run(self.action_every, a, obs)
         if diverged:
@@ -448,7 +447,7 @@ class FJMResidualEnv(gym.Env):
             e_rms = math.sqrt(sum_e2 / done)
             error_term = math.log10(1.0 + e_rms / self.error_floor)
             torque_term = math.log10(1.0 + math.sqrt(sum_u2 / done)) if self.torque_weight else 0.0
-            shadow = self._run_shadow(k0, done) if self.reward_baseline == "base" else None
+            shadow = self._run_shadow(k - done, done) if self.reward_baseline == "base" else None
             if shadow is not None:  # differences first, so the base itself earns exactly 0
                 error_term -= math.log10(1.0 + math.sqrt(shadow[0]) / self.error_floor)
                 if self.torque_weight:
