@@ -27,9 +27,9 @@ from fjm_gym.records import EPISODE
 from fjm_gym.references import evaluate_reference
 from fjm_gym.sensors import measure_state, observation_of
 
-__all__ = ["observe", "reward", "is_diverged", "measure", "observation", "plant_period", "true_disturbances",
-           "fjm_step", "new_episode", "episode_buffer_size", "episode_tables", "packed_observe", "packed_step",
-           "NOISE_BLOCK", "STEP_OK", "STEP_DIVERGED", "STEP_NEED_NOISE", "STEP_BAD_ACTION"]
+__all__ = ["observe", "reward", "is_diverged", "reads_true_state", "measure", "observation", "plant_period",
+           "true_disturbances", "fjm_step", "new_episode", "episode_buffer_size", "episode_tables", "packed_observe",
+           "packed_step", "NOISE_BLOCK", "STEP_OK", "STEP_DIVERGED", "STEP_NEED_NOISE", "STEP_BAD_ACTION"]
 
 
 @njit_inline
@@ -67,16 +67,37 @@ def is_diverged(x, bound):
 
 
 @njit_inline
+def reads_true_state(sensor):
+    """Whether the sensor's record ``sensor`` reads a state within the bounds as that state, bit
+    for bit (no noise, no quantisation, the full state): :func:`fjm_gym.sensors.measure_state`'s
+    clip to ``±bound`` is then the identity. Every state a step keeps is within them (else the
+    step diverged) and FJM-v0 refuses an initial state outside."""
+    return not (sensor.noisy or sensor.encoders) and sensor.step_q == 0.0 and sensor.step_theta == 0.0
+
+
+@njit_inline
 def measure(sensor, bound, out, noise, i, meas):
     """What the controller receives, into ``meas`` (:data:`fjm_gym.records.MEASUREMENT`): ``meas.x``
     the measured state (:func:`fjm_gym.sensors.measure_state` of the true state ``out.x`` with
     noise row ``i`` and the sensor's record ``sensor``; NaN for what is not measured, clipped to
-    ``±bound``), ``meas.ref`` the exact reference."""
-    measure_state(sensor, bound, out.x, noise, i, meas.x)
+    ``±bound``), ``meas.ref`` the exact reference.
+
+    :returns: whether ``meas.x`` is ``out.x`` bit for bit (:func:`reads_true_state`: then it is a
+        copy, without the sensor model's work per entry).
+    """
+    ox = out.x
+    mx = meas.x
+    exact = reads_true_state(sensor)
+    if exact:
+        for j in range(4):
+            mx[j] = ox[j]
+    else:
+        measure_state(sensor, bound, ox, noise, i, mx)
     mr = meas.ref
     ref = out.ref
     for j in range(5):
         mr[j] = ref[j]
+    return exact
 
 
 @njit_inline
