@@ -40,11 +40,10 @@ from typing import Any
 import numpy as np
 
 from fjm_agents import POLICIES, make_policy
-from fjm_agents.closed_loop import METRICS, new_step_values, run_closed_loop, work_size
-from fjm_agents.controller_kernels import KIND_IDS
+from fjm_agents.closed_loop import METRICS, new_scratch, run_closed_loop, run_settings
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
-from fjm_agents.records import new_constants, new_signals, new_state
-from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
+from fjm_agents.records import METRICS_DTYPE, Recording, new_constants, new_signals, new_state
+from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
 
@@ -52,7 +51,7 @@ __all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run
            "default_workers"]
 
 _NO_RESIDUAL = np.zeros(1)  # the runner's residual input when there is none
-_NO_SIGNALS = np.zeros((1, 4)), new_signals(1)  # the runner's measurement/signal recordings: not asked for
+_NO_MEAS, _NO_SIGNALS = np.zeros((1, 4)), new_signals(1)  # the runner's measurement/signal recordings: not asked for
 
 
 # -- the Python side: episodes, set-up, the thread pool ------------------------------------------
@@ -274,19 +273,18 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     # Left empty: the runner writes every row up to the end or the divergence, the rest is set to NaN
     # after it (one pass over the memory fewer). y_d alone (as a one-column rec_ref): 4 fewer MB per 10 s episode.
     rec_x, rec_yd, rec_d, rec_u = np.empty((m, 4)), np.empty(m), np.empty((m, 2)), np.empty(m)
-    metrics = np.empty(len(METRICS))
+    metrics = np.empty(1, METRICS_DTYPE)
     c = np.ascontiguousarray
     res = ep.residual
     if res is not None and res.target.shape != (n_steps,):
         raise ValueError(f"the residual's target must have n_steps = {n_steps} values, got {res.target.shape[0]}")
-    done = run_closed_loop(KIND_IDS[policy.kind], policy.new_state(1), policy.constants, policy.u_max, ki["plant"],
-                           ki["sensor"], ki["act"], c(ki["x"]), c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise),
-                           terms, n_steps, defs.mse_window[0], defs.mse_window[1], defs.steady_start,
-                           defs.settle_fraction, metrics, np.zeros(work_size(ki["substeps"])), *new_step_values(),
-                           record_every, False, rec_x, rec_yd.reshape(m, 1), rec_d, rec_u, *_NO_SIGNALS,
-                           CHANNEL_NONE if res is None else RESIDUAL_CHANNELS[res.channel],
-                           _NO_RESIDUAL if res is None else res.target, 1.0 if res is None else res.filter_coef,
-                           0.0 if res is None else res.k1, math.inf if res is None else res.k1_limit)
+    replay = {} if res is None else {"res_channel": RESIDUAL_CHANNELS[res.channel], "res_filt_coef": res.filter_coef,
+                                     "res_k1": res.k1, "res_k1_limit": res.k1_limit}
+    run = run_settings(policy.kind, policy.u_max, n_steps, defs, record_every, **replay)
+    recording = Recording(x=rec_x, ref=rec_yd.reshape(m, 1), d=rec_d, u=rec_u, meas=_NO_MEAS, sig=_NO_SIGNALS)
+    done = run_closed_loop(run, policy.new_state(1), policy.constants, ki["plant"], ki["sensor"], ki["act"], c(ki["x"]),
+                           c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise), terms,
+                           _NO_RESIDUAL if res is None else res.target, metrics, new_scratch(ki["substeps"]), recording)
     trajectory = None
     if record_every:
         # rows written: the time points up to step `done`, the torques of the steps before n_steps
@@ -357,7 +355,10 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
-    table = np.array([r[0] for r in results]).reshape(len(episodes), len(METRICS))
+    # the metrics records as float64 rows (METRICS_DTYPE's fields are float64, in METRICS order);
+    # the empty array makes no episodes a table of no rows
+    records = np.concatenate([np.empty(0, METRICS_DTYPE), *(r[0] for r in results)])
+    table = records.view(np.float64).reshape(len(episodes), len(METRICS))
     metrics = {name: table[:, j] for j, name in enumerate(METRICS)}
     metrics["diverged"] = metrics["diverged"] != 0.0
     metrics["steps"] = metrics["steps"].astype(np.int64)

@@ -19,10 +19,10 @@ import numpy as np
 
 from fjm_agents.closed_loop_step import closed_loop_step
 from fjm_agents.controller_kernels import KIND_IDS
-from fjm_agents.metrics import PAPER_DEFINITIONS
+from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.policy import ReferencePolicy
-from fjm_agents.residual_channels import CHANNEL_NONE
-from fjm_agents.records import SIGNALS, new_signals
+from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
+from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, Recording, Scratch, new_signals
 from fjm_gym._jit import njit
 from fjm_gym._views import borrow, borrow_matrix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
@@ -30,45 +30,69 @@ from fjm_gym.dynamics import step_time_terms, time_terms_width
 from fjm_gym.records import MEASUREMENT, TRUE_VALUES
 from fjm_gym.step_kernel import observe, true_disturbances
 
-__all__ = ["run_closed_loop", "work_size", "new_step_values", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
+__all__ = ["run_closed_loop", "run_settings", "new_scratch", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
 
 #: Longest episode :func:`simulate` records (10⁷ control steps: 1000 s at 10 kHz, 3.7 GB).
 MAX_STEPS = 10_000_000
 
-#: The per-episode metrics, in the order of the runner's ``metrics`` vector.
-#: ``rms_u_after`` is the RMS of the torques applied from the control steps at t > the MSE
-#: window's end (the transient's end), ``max_abs_u_transient`` the largest |torque| applied from
-#: a step at t <= that time (the start-up peak).
-METRICS = ("t_s", "mse", "steady_max", "rms_steady", "rms_after", "max_abs_u", "diverged", "steps",
-           "rms_u_after", "max_abs_u_transient")
-(M_TS, M_MSE, M_STEADY, M_RMS_STEADY, M_RMS_AFTER, M_MAX_U, M_DIVERGED, M_STEPS, M_RMS_U_AFTER,
- M_MAX_U_TRANSIENT) = range(len(METRICS))
+#: The per-episode metrics, the fields of :data:`fjm_agents.records.METRICS_DTYPE` in their order
+#: (its table gives each one's unit and meaning). ``rms_u_after`` is the RMS of the torques
+#: applied from the control steps at t > the MSE window's end (the transient's end),
+#: ``max_abs_u_transient`` the largest |torque| applied from a step at t <= that time (the start-up peak).
+METRICS: tuple[str, ...] = METRICS_DTYPE.names
 
 _NO_RESIDUAL = np.zeros(1)  # the runner's residual input when there is none
+_CHANNEL_IDS = (CHANNEL_ALPHA1, CHANNEL_TORQUE, CHANNEL_K1_SCALE)  # the channels a residual may replay into
 _NO_TERMS = np.zeros((0, 1))  # no shared time-only terms: each step computes its own
 
 
-def work_size(n_sub: int) -> int:
-    """Length of :func:`run_closed_loop`'s ``work`` for ``n_sub`` RK4 sub-steps."""
-    return time_terms_width(n_sub)
+def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefinitions = PAPER_DEFINITIONS,
+                 record_every: int = 0, record_signals: bool = False, res_channel: int = CHANNEL_NONE,
+                 res_filt_coef: float = 1.0, res_k1: float = 0.0, res_k1_limit: float = math.inf) -> np.ndarray:
+    """:func:`run_closed_loop`'s ``run``: an array of one :data:`fjm_agents.records.RUN_SETTINGS_DTYPE` record.
+
+    :param kind: the controller's name (a key of :data:`fjm_agents.controller_kernels.KIND_IDS`:
+        ``policy.kind``).
+    :param u_max: its torque of the action 1 (N·m, ``policy.u_max``).
+    :param n_steps: control steps to run.
+    :param definitions: the metric windows (:class:`fjm_agents.metrics.MetricDefinitions`).
+    :param record_every: record every ``record_every``-th time point (0: none).
+    :param record_signals: record the measurement and the controller's signals too.
+    :param res_channel: the replayed residual's channel (``fjm_agents.residual_channels.CHANNEL_*``;
+        ``CHANNEL_NONE``: none), with its action filter's ``res_filt_coef``, the base's ``res_k1``
+        and the k1-scale clip ``res_k1_limit`` (rad/s).
+    """
+    if kind not in KIND_IDS:
+        raise ValueError(f"kind must be one of {sorted(KIND_IDS)}, got {kind!r}")
+    for name, value, low in (("n_steps", n_steps, 1), ("record_every", record_every, 0)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if res_channel != CHANNEL_NONE and res_channel not in _CHANNEL_IDS:
+        raise ValueError(f"res_channel must be CHANNEL_NONE ({CHANNEL_NONE}) or one of {_CHANNEL_IDS}, "
+                         f"got {res_channel!r}")
+    run = np.zeros(1, RUN_SETTINGS_DTYPE)
+    run[0] = (KIND_IDS[kind], u_max, n_steps, definitions.mse_window[0], definitions.mse_window[1],
+              definitions.steady_start, definitions.settle_fraction, record_every, int(record_signals), res_channel,
+              res_filt_coef, res_k1, res_k1_limit)
+    return run
 
 
-def new_step_values() -> tuple[np.ndarray, np.ndarray]:
-    """:func:`run_closed_loop`'s ``out`` and ``meas``: a :data:`fjm_gym.records.TRUE_VALUES` and a
-    :data:`fjm_gym.records.MEASUREMENT` array of length 1."""
-    return np.zeros(1, TRUE_VALUES), np.zeros(1, MEASUREMENT)
+def new_scratch(n_sub: int) -> Scratch:
+    """:func:`run_closed_loop`'s ``scratch`` (:class:`fjm_agents.records.Scratch`) for ``n_sub``
+    RK4 sub-steps per control period."""
+    return Scratch(np.zeros(time_terms_width(n_sub)), np.zeros(1, TRUE_VALUES), np.zeros(1, MEASUREMENT))
 
 
 @njit
-def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_terms, noise, terms, n_steps,
-                    mse_lo, mse_hi, steady_start, settle_fraction, metrics, work, out, meas,
-                    rec_every, rec_signals, rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig,
-                    res_channel, res_target, res_filt_coef, res_k1, res_k1_limit):
-    """Run one closed-loop episode of ``n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
+def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noise, terms, res_target, metrics,
+                    scratch, recording):
+    """Run one closed-loop episode of ``run.n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
 
-    :param kind: controller id (:data:`fjm_agents.controller_kernels.KIND_IDS`); ``s`` an array of
-        its one state record (advanced), ``c`` of its constants record (:mod:`fjm_agents.records`:
-        ``policy.new_state(1)``, ``policy.constants``), ``u_max`` its torque of action 1.
+    :param run: an array of one :data:`fjm_agents.records.RUN_SETTINGS_DTYPE` record
+        (:func:`run_settings`): the controller's id and ``u_max``, ``n_steps``, the metric
+        definitions, what is recorded, the residual replayed.
+    :param s, c: arrays of the controller's one state record (advanced) and its one constants
+        record (:mod:`fjm_agents.records`: ``policy.new_state(1)``, ``policy.constants``).
     :param plant, sensor, act: the env's records, arrays of length 1 (:data:`fjm_gym.records.PLANT`,
         :data:`~fjm_gym.records.SENSOR`, :data:`~fjm_gym.records.ACTUATOR`:
         :meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``act`` is advanced.
@@ -77,34 +101,37 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
         when ``sensor.noisy``.
     :param terms: the time-only terms of the first ``terms.shape[0]`` steps
         (:func:`fjm_gym.dynamics.fill_time_terms`, shared by episodes); later steps compute their own.
-    :param mse_lo, mse_hi, steady_start, settle_fraction: :class:`fjm_agents.metrics.MetricDefinitions`.
-    :param metrics: output, :data:`METRICS` (NaN where a window was not reached).
-    :param work: scratch, :func:`work_size` ``(n_sub)`` floats; ``out``, ``meas``: scratch records
-        (:func:`new_step_values`). Arguments, so that they outlive the borrowed view and the records
-        the loop uses: numba frees a local array after its last use.
-    :param rec_every: record every ``rec_every``-th time point (0: none); row j is time
-        ``j·rec_every·dt``: into ``rec_x`` the true state, ``rec_ref`` the reference (its first
-        ``rec_ref.shape[1]`` entries, at most 5: one column is y_d alone), ``rec_d``
-        the true ``(d1, d2)``, ``rec_u`` the torque the plant received from then (the period's
-        mean; NaN at a step that diverged), and with ``rec_signals`` also ``rec_meas`` the
-        measurement and ``rec_sig`` (records of :data:`fjm_agents.records.SIGNALS_DTYPE`) the
-        controller's signals of that step.
-    :param res_channel: a learned residual replayed into the controller exactly as FJMResidual-v0
-        applies it (:func:`fjm_agents.residual_channels.residual_inputs`, with ``res_filt_coef``,
-        ``res_k1``, ``res_k1_limit``): ``CHANNEL_NONE`` (-1) none, else the channel;
-        ``res_target[k]`` is the agent's residual held at step ``k``.
+    :param res_target: with ``run.res_channel`` ≥ 0, ``res_target[k]`` is the agent's residual held
+        at step ``k``, replayed into the controller exactly as FJMResidual-v0 applies it
+        (:func:`fjm_agents.residual_channels.residual_inputs`); else not read.
+    :param metrics: output, an array of one :data:`fjm_agents.records.METRICS_DTYPE` record
+        (NaN where a window was not reached).
+    :param scratch: :class:`fjm_agents.records.Scratch` (:func:`new_scratch`).
+    :param recording: :class:`fjm_agents.records.Recording`, written with ``run.record_every`` > 0:
+        row j is time ``j·record_every·dt``: ``x`` the true state, ``ref`` the reference (its first
+        ``ref.shape[1]`` entries, at most 5), ``d`` the true ``(d1, d2)``, ``u`` the torque the
+        plant received from then (NaN at a step that diverged), and with ``run.record_signals``
+        also ``meas`` the measurement and ``sig`` the controller's signals of that step.
 
     Every array must be C-contiguous (they are read through borrowed views).
     Returns the number of steps completed (< ``n_steps`` when the plant left its bounds, or
     when a controller output that is not finite made the state non-finite; the env would
     refuse such an action with a ValueError).
     """
+    # The settings in locals: a record field read in the loop would be a load at every use.
+    run = run[0]
+    kind, u_max, n_steps = run.kind, run.u_max, run.n_steps
+    mse_lo, mse_hi, steady_start, settle_fraction = run.mse_lo, run.mse_hi, run.steady_start, run.settle_fraction
+    rec_every, rec_signals = run.record_every, run.record_signals != 0
+    res_channel, res_filt_coef, res_k1, res_k1_limit = run.res_channel, run.res_filt_coef, run.res_k1, run.res_k1_limit
+    work, out, meas = scratch
+    rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig = recording
     # The records (fjm_gym.records, fjm_agents.records) and their nested fields carry no reference count.
     plant, sensor, act, out, meas = plant[0], sensor[0], act[0], out[0], meas[0]
     s, c = s[0], c[0]
     dt = plant.dt
     n_sub = plant.n_sub
-    scratch = borrow(work)  # the time-only terms of a step
+    own_terms = borrow(work)  # the time-only terms of a step beyond the shared table
     # Borrowed views (fjm_gym._views) of the arrays the step passes to inlined kernels: the
     # same numbers, without counting references in the loop. Needed: with the records in place a
     # 10 s RBCFC episode takes 140 ns per step with them, 206 ns with plain arrays (CPU time,
@@ -168,7 +195,7 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
         if k < n_shared:
             row = borrow_row(terms, k)
         else:
-            row = scratch
+            row = own_terms
             step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
         diverged, u, applied, b1, b2 = closed_loop_step(
             kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, k,
@@ -194,16 +221,17 @@ def run_closed_loop(kind, s, c, u_max, plant, sensor, act, x, dist_terms, ref_te
             u_after_n += 1
         elif au > max_u_transient:
             max_u_transient = au
-    metrics[M_TS] = t_s
-    metrics[M_MSE] = mse_sum / mse_n if mse_n > 0 else math.nan
-    metrics[M_STEADY] = steady_max
-    metrics[M_RMS_STEADY] = math.sqrt(steady_sum / steady_n) if steady_n > 0 else math.nan
-    metrics[M_RMS_AFTER] = math.sqrt(after_sum / after_n) if after_n > 0 else math.nan
-    metrics[M_MAX_U] = max_u
-    metrics[M_DIVERGED] = 1.0 if done < n_steps else 0.0
-    metrics[M_STEPS] = done
-    metrics[M_RMS_U_AFTER] = math.sqrt(u_after_sum / u_after_n) if u_after_n > 0 else math.nan
-    metrics[M_MAX_U_TRANSIENT] = max_u_transient
+    m = metrics[0]
+    m.t_s = t_s
+    m.mse = mse_sum / mse_n if mse_n > 0 else math.nan
+    m.steady_max = steady_max
+    m.rms_steady = math.sqrt(steady_sum / steady_n) if steady_n > 0 else math.nan
+    m.rms_after = math.sqrt(after_sum / after_n) if after_n > 0 else math.nan
+    m.max_abs_u = max_u
+    m.diverged = 1.0 if done < n_steps else 0.0
+    m.steps = done
+    m.rms_u_after = math.sqrt(u_after_sum / u_after_n) if u_after_n > 0 else math.nan
+    m.max_abs_u_transient = max_u_transient
     return done
 
 
@@ -262,15 +290,13 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     noise = np.ascontiguousarray(base.draw_noise(n_steps + 1))
     s = policy.new_state(1)
     m = n_steps + 1
-    rec_x, rec_ref, rec_d = np.zeros((m, 4)), np.zeros((m, 5)), np.zeros((m, 2))
-    rec_meas, rec_u, rec_sig = np.zeros((m, 4)), np.zeros(m), new_signals(m)
+    recording = Recording(x=np.zeros((m, 4)), ref=np.zeros((m, 5)), d=np.zeros((m, 2)), u=np.zeros(m),
+                          meas=np.zeros((m, 4)), sig=new_signals(m))
     c = np.ascontiguousarray
-    defs = PAPER_DEFINITIONS
-    done = run_closed_loop(KIND_IDS[policy.kind], s, policy.constants, policy.u_max, k["plant"], k["sensor"],
-                           k["act"], k["x"], c(k["dist_terms"]), c(k["ref_terms"]), noise, _NO_TERMS, n_steps,
-                           defs.mse_window[0], defs.mse_window[1], defs.steady_start, defs.settle_fraction,
-                           np.empty(len(METRICS)), np.zeros(work_size(k["substeps"])), *new_step_values(), 1, True,
-                           rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig, CHANNEL_NONE, _NO_RESIDUAL, 1.0, 0.0, math.inf)
+    run = run_settings(policy.kind, policy.u_max, n_steps, record_every=1, record_signals=True)
+    done = run_closed_loop(run, s, policy.constants, k["plant"], k["sensor"], k["act"], k["x"], c(k["dist_terms"]),
+                           c(k["ref_terms"]), noise, _NO_TERMS, _NO_RESIDUAL, np.empty(1, METRICS_DTYPE),
+                           new_scratch(k["substeps"]), recording)
     # What diverged: the controller (a non-finite torque, which predict() would raise as
     # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.
     finite = all(math.isfinite(s[0]["sig"][name]) for name in SIGNALS)
@@ -278,7 +304,8 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     m = done + 1
     t = np.arange(m) * k["dt"]
     return Trajectory(
-        controller=policy.kind, t=t, x=rec_x[:m], ref=rec_ref[:m], d=rec_d[:m], meas=rec_meas[:done],
-        u=rec_u[:done], signals={name: rec_sig[name][:done] for name in SIGNALS},
+        controller=policy.kind, t=t, x=recording.x[:m], ref=recording.ref[:m], d=recording.d[:m],
+        meas=recording.meas[:done], u=recording.u[:done],
+        signals={name: recording.sig[name][:done] for name in SIGNALS},
         diverged=done < n_steps, info={"params": base.true_params, "seed": seed, "diverged_in": diverged_in},
     )

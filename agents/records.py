@@ -27,6 +27,8 @@ Each field below is listed with its unit; "1" is dimensionless. The state is ``x
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from fjm_agents.limited_command_filter import LCF_SIZE
@@ -223,6 +225,94 @@ def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
         width = int(np.prod(STATE_DTYPE[name].shape, dtype=np.int64))
         states[name] = values[:, start:start + width].reshape(states[name].shape)
         start += width
+
+
+# -- the episode runner (fjm_agents.closed_loop.run_closed_loop) --
+# It takes an array of one record of its settings (RUN_SETTINGS_DTYPE), writes the episode's
+# metrics into an array of one METRICS_DTYPE record, records into a Recording of arrays and
+# uses a Scratch of arrays for what one step writes.
+
+__all__ += ["RUN_SETTINGS_FIELDS", "RUN_SETTINGS_DTYPE", "METRICS_FIELDS", "METRICS_DTYPE", "Recording", "Scratch"]
+
+#: One episode's settings, ``(name, dtype, shape, unit, meaning)``: the controller, the length,
+#: the metric definitions (:class:`fjm_agents.metrics.MetricDefinitions`), what is recorded and
+#: the learned residual replayed (as FJMResidual-v0 applies it,
+#: :func:`fjm_agents.residual_channels.residual_inputs`; "res" is the channel's unit).
+RUN_SETTINGS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("kind", np.int64, (), "", "the controller's id (fjm_agents.controller_ids.KIND_IDS; NONE_ID: the residual alone)"),
+    ("u_max", np.float64, (), "N·m", "the controller's torque of the action 1"),
+    ("n_steps", np.int64, (), "", "control steps to run (fewer when the plant diverges)"),
+    ("mse_lo", np.float64, (), "s", "start of the MSE window (MetricDefinitions.mse_window[0])"),
+    ("mse_hi", np.float64, (), "s", "its end, also the transient's end for rms_after and the torque metrics"),
+    ("steady_start", np.float64, (), "s", "start of the steady stage (steady_max, rms_steady)"),
+    ("settle_fraction", np.float64, (), "1", "t_s is the first time |e1| <= settle_fraction·|e1(0)|"),
+    ("record_every", np.int64, (), "", "record every record_every-th time point (0: no recording)"),
+    ("record_signals", np.int64, (), "", "1: also record the measurement and the controller's signals; 0: not"),
+    ("res_channel", np.int64, (), "",
+     "where the replayed residual enters (fjm_agents.residual_channels.CHANNEL_*; CHANNEL_NONE (-1): none)"),
+    ("res_filt_coef", np.float64, (), "1", "the action filter's coefficient (1: the residual is held as given)"),
+    ("res_k1", np.float64, (), "1/s", "the base's gain k1 (channel k1-scale; else unused)"),
+    ("res_k1_limit", np.float64, (), "rad/s", "the clip of the k1-scale residual on α1 (inf: none)"),
+)
+
+#: One episode's tracking metrics, ``(name, dtype, shape, unit, meaning)``, in the order of
+#: :data:`fjm_agents.closed_loop.METRICS`. All float64, so that an array of these records viewed
+#: as float64 (``metrics.view(np.float64)``) is one row of 10 numbers per episode. A metric whose
+#: window the episode did not reach is NaN.
+METRICS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("t_s", np.float64, (), "s", "settling time: the first t with |e1| <= settle_fraction·|e1(0)|"),
+    ("mse", np.float64, (), "rad²", "mean e1² over the MSE window [mse_lo, mse_hi] (eq. (54))"),
+    ("steady_max", np.float64, (), "rad", "max |e1| from steady_start on"),
+    ("rms_steady", np.float64, (), "rad", "RMS e1 from steady_start on"),
+    ("rms_after", np.float64, (), "rad", "RMS e1 at t > mse_hi (after the transient)"),
+    ("max_abs_u", np.float64, (), "N·m", "the largest |torque| applied"),
+    ("diverged", np.float64, (), "1", "1.0: the episode ended before n_steps (the plant diverged); 0.0: not"),
+    ("steps", np.float64, (), "", "control steps completed"),
+    ("rms_u_after", np.float64, (), "N·m", "RMS of the torques applied from the control steps at t > mse_hi"),
+    ("max_abs_u_transient", np.float64, (), "N·m", "the largest |torque| applied from a step at t <= mse_hi"),
+)
+
+RUN_SETTINGS_DTYPE = _dtype(RUN_SETTINGS_FIELDS)
+METRICS_DTYPE = _dtype(METRICS_FIELDS)
+
+
+class Recording(NamedTuple):
+    """What the episode runner records: row ``j`` is the time point ``j·record_every`` (a
+    recording the runner is not asked for may be a 1-row placeholder of the same type).
+
+    :param x: ``(m, 4)`` float64, the true state ``[q, q̇, θ, θ̇]`` (rad, rad/s, rad, rad/s).
+    :param ref: ``(m, n_ref)`` float64, the reference's first ``n_ref`` ≤ 5 entries
+        ``[y_d, ẏ_d, ÿ_d, …]`` (rad, rad/s, …; one column: y_d alone).
+    :param d: ``(m, 2)`` float64, the true lumped disturbances ``(d1, d2)`` (rad/s², rad/s²).
+    :param u: ``(m,)`` float64, the torque the plant received from that time point on (N·m, the
+        period's mean; NaN at a step that diverged).
+    :param meas: ``(m, 4)`` float64, the measured state (with ``record_signals``).
+    :param sig: ``(m,)`` of :data:`SIGNALS_DTYPE`, the controller's signals of that step (with
+        ``record_signals``).
+    """
+
+    x: np.ndarray
+    ref: np.ndarray
+    d: np.ndarray
+    u: np.ndarray
+    meas: np.ndarray
+    sig: np.ndarray
+
+
+class Scratch(NamedTuple):
+    """What one step of the episode runner writes and the next reads. Arguments, not locals,
+    so that they outlive the borrowed view and the records the runner's loop takes of them
+    (numba frees a local array after its last use).
+
+    :param work: float64, the time-only terms of a step that no shared table holds
+        (:func:`fjm_gym.dynamics.time_terms_width` ``(n_sub)`` entries).
+    :param out: an array of one :data:`fjm_gym.records.TRUE_VALUES` record (the true values at the state).
+    :param meas: an array of one :data:`fjm_gym.records.MEASUREMENT` record (the last measurement).
+    """
+
+    work: np.ndarray
+    out: np.ndarray
+    meas: np.ndarray
 
 
 # -- FJMResidual-v0 (fjm_agents.residual_env, fjm_agents.residual_vector_env) --

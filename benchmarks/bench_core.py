@@ -37,11 +37,8 @@ import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import RBCFC
 from fjm_agents import batch
 from fjm_agents.batch import Episode, default_workers, episode_grid, run_batch
-from fjm_agents.closed_loop import new_step_values, run_closed_loop, work_size
-from fjm_agents.controller_kernels import KIND_IDS
-from fjm_agents.records import new_signals
-from fjm_agents.residual_channels import CHANNEL_NONE
-from fjm_agents.metrics import PAPER_DEFINITIONS
+from fjm_agents.closed_loop import new_scratch, run_closed_loop, run_settings
+from fjm_agents.records import METRICS_DTYPE, Recording, new_signals
 from fjm_gym.dynamics import derivative, fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
 from fjm_gym.references import evaluate_reference
@@ -114,16 +111,14 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
     k = env.kernel_inputs()
     table = np.empty((n, time_terms_width(k["substeps"])))
     fill_time_terms(k["dt"], k["substeps"], k["dist_terms"], k["ref_terms"], table)
-    none2, none1, metrics = np.zeros((1, 4)), np.zeros(1), np.empty(len(batch.METRICS))
-    no_signals = new_signals(1)  # no recording, but the signals recording's type
-    defs = PAPER_DEFINITIONS
+    none2, none1, metrics = np.zeros((1, 4)), np.zeros(1), np.empty(1, METRICS_DTYPE)
+    # no recording, but the recording's types (the signals a SIGNALS_DTYPE array)
+    no_recording = Recording(x=none2, ref=none2, d=none2, u=none1, meas=none2, sig=new_signals(1))
+    settings = run_settings("rbcfc", policy.u_max, n)
 
     def run():
-        kernel(KIND_IDS["rbcfc"], policy.new_state(1), policy.constants, policy.u_max, k["plant"], k["sensor"],
-               k["act"].copy(), k["x"].copy(), k["dist_terms"], k["ref_terms"], none2, table, n, defs.mse_window[0],
-               defs.mse_window[1], defs.steady_start, defs.settle_fraction, metrics,
-               np.zeros(work_size(k["substeps"])), *new_step_values(), 0, False, none2, none2,
-               none2, none1, none2, no_signals, CHANNEL_NONE, none1, 1.0, 0.0, math.inf)
+        kernel(settings, policy.new_state(1), policy.constants, k["plant"], k["sensor"], k["act"].copy(), k["x"].copy(),
+               k["dist_terms"], k["ref_terms"], none2, table, none1, metrics, new_scratch(k["substeps"]), no_recording)
 
     run()
     return run
