@@ -70,10 +70,14 @@ def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefin
     if res_channel != CHANNEL_NONE and res_channel not in _CHANNEL_IDS:
         raise ValueError(f"res_channel must be CHANNEL_NONE ({CHANNEL_NONE}) or one of {_CHANNEL_IDS}, "
                          f"got {res_channel!r}")
+    values = {"kind": KIND_IDS[kind], "u_max": u_max, "n_steps": n_steps, "mse_lo": definitions.mse_window[0],
+              "mse_hi": definitions.mse_window[1], "steady_start": definitions.steady_start,
+              "settle_fraction": definitions.settle_fraction, "record_every": record_every,
+              "record_signals": int(record_signals), "res_channel": res_channel, "res_filt_coef": res_filt_coef,
+              "res_k1": res_k1, "res_k1_limit": res_k1_limit}
     run = np.zeros(1, RUN_SETTINGS_DTYPE)
-    run[0] = (KIND_IDS[kind], u_max, n_steps, definitions.mse_window[0], definitions.mse_window[1],
-              definitions.steady_start, definitions.settle_fraction, record_every, int(record_signals), res_channel,
-              res_filt_coef, res_k1, res_k1_limit)
+    for name, value in values.items():
+        run[name] = value
     return run
 
 
