@@ -1,4 +1,5 @@
-"""The controller layer's record dtypes: its signals, its state and its constants, by name.
+"""The controller layer's record dtypes: its signals, its state and its constants, by name; below
+them the episode runner's records and named tuples of arrays, and FJMResidual-v0's records.
 
 Each controller keeps, per environment, one record of :data:`STATE_DTYPE`: the *signals* it
 computed at the last control step (``s.sig``, :data:`SIGNALS_DTYPE`: what the paper plots) and
