@@ -229,8 +229,9 @@ def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
 # Its compiled agent step (fjm_agents.residual_kernel.residual_agent_step) takes an array of one
 # record of the env's constants (RESIDUAL_CONSTANTS_DTYPE) and an array of episode records
 # (RESIDUAL_EPISODE_DTYPE: one for FJMResidualEnv, one per copy for FJMResidualVectorEnv), which
-# nest the base controller's records and the plant layer's (fjm_gym.records); the vector env
-# writes one info record per copy (RESIDUAL_VECTOR_INFO_DTYPE).
+# nest the base controller's records and the plant layer's (fjm_gym.records), and an array of
+# as many shadow episodes (the base-only runs of reward_baseline="base", the same dtype); the
+# vector env writes one info record per copy (RESIDUAL_VECTOR_INFO_DTYPE).
 # The residual's unit is its channel's (fjm_agents.residual_channels): rad/s for "alpha1", N·m
 # for "torque", 1 for "k1-scale" (ln of k1's factor), written "res" below.
 
@@ -262,6 +263,8 @@ RESIDUAL_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], 
     ("torque_weight", np.float64, (), "1", "weight of log10(1 + RMS torque / 1 N·m) (0: the term is not computed)"),
     ("error_floor", np.float64, (), "rad", "the RMS e1 of the reward's error term log10(1 + RMS e1 / error_floor)"),
     ("divergence_reward", np.float64, (), "1", "the reward of an agent step in which the plant diverged"),
+    ("reward_baseline", np.int64, (), "",
+     "1: reward_baseline='base', the reward relative to a shadow base-only run of the episode; 0: 'none'"),
     ("max_steps", np.int64, (), "",
      "the vector env's truncation after this many agent steps; -1: none (FJMResidualEnv: gymnasium's TimeLimit counts)"),
     ("dt", np.float64, (), "s", "control period"),
@@ -291,6 +294,9 @@ RESIDUAL_EPISODE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ..
     ("d_prev", np.float64, (2,), "rad/s², rad/s²", "the base's estimates d̂1, d̂2 at the last observation"),
     ("obs64", np.float64, (RESIDUAL_OBSERVATION_SIZE,), "1",
      "the full observation in float64, before its float32 rounding (fjm_agents.residual_env.OBSERVATION_NAMES)"),
+    ("alive", np.int64, (), "",
+     "a shadow base-only run of reward_baseline='base': 1 until it diverges, then 0 (the reward is then the plain "
+     "one); not read in an agent's own episode"),
 )
 
 #: The info of one copy after an agent step; the env's info dict returns the fields of a

@@ -284,13 +284,16 @@ class FJMResidualEnv(gym.Env):
                 ("k1", float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0),
                 ("k1_limit", self.k1_scale_limit), ("effort_weight", self.effort_weight),
                 ("chatter_weight", self.chatter_weight), ("torque_weight", self.torque_weight),
-                ("error_floor", self.error_floor), ("divergence_reward", self.divergence_reward), ("max_steps", -1),
+                ("error_floor", self.error_floor), ("divergence_reward", self.divergence_reward),
+                ("reward_baseline", int(reward_baseline == "base")), ("max_steps", -1),
                 ("dt", inner.dt), ("full_observation", int(observation == "full")), ("chatter_exponent", 2.0)):
             consts[name] = value
         self._consts = consts
         self._ep = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
         self._ep["s"] = new_state(1)
-        self._shadow: np.ndarray | None = None  # reward_baseline='base': the base-only run's episode
+        # reward_baseline='base': the shadow base-only run's episode, a copy of the episode at each
+        # reset ("alive" 0 until then, and once it diverged; with 'none' never read)
+        self._shadow = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
 
     # -- the episode's records (views: never kept, so that a copy of the env keeps them its own) --
     @property
@@ -354,13 +357,15 @@ class FJMResidualEnv(gym.Env):
         """Advance ``n`` control steps with the agent's ``action`` held (its residual through the
         action filter and the channel of :func:`fjm_agents.residual_kernel.residual_inputs`), and
         write the observation into ``obs`` (float32, shape ``(1, observation size)``), in one
-        compiled call (:func:`fjm_agents.residual_kernel.residual_agent_step`, whose tuple it
-        returns). ``base_only``: no residual at all (the run up to a snapshot start, a reset's
-        observation with ``n`` 0), leaving the action filter's state and the previous action alone."""
+        compiled call (:func:`fjm_agents.residual_kernel.residual_agent_step`, which also advances
+        the shadow run of ``reward_baseline="base"`` and computes the reward and the info values:
+        its tuple is returned). ``base_only``: no residual at all (the run up to a snapshot start,
+        a reset's observation with ``n`` 0), leaving the action filter's state, the previous action
+        and the shadow alone."""
         if self._noisy:  # (without noise the ring is one row of zeros, and reading k costs a numpy call)
             self._ensure_noise(self._k + n)
-        return residual_agent_step(self._consts, self._ep, 0, *self._tables, self._noise, self._no_terms, self._scratch,
-                                   n, action, base_only, obs)
+        return residual_agent_step(self._consts, self._ep, self._shadow, 0, *self._tables, self._noise, self._no_terms,
+                                   self._scratch, n, action, base_only, obs)
 
     # -- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -414,6 +419,7 @@ class FJMResidualEnv(gym.Env):
         ep["d_prev"] = np.concatenate([sig["d1_hat"], sig["d2_hat"]])
         if self.reward_baseline == "base":  # the shadow base-only run starts from this state
             self._shadow = copy_records(ep)
+            self._shadow["alive"] = 1
         self._run(0, 0.0, obs, base_only=True)  # the observation, with the previous action 0
         info = {"time": self._k * self.fjm.dt, "params": self.fjm.true_params}
         if self.render_mode == "human":  # the episode's first frame (at the snapshot's time), as FJM-v0's reset shows it
@@ -421,47 +427,15 @@ class FJMResidualEnv(gym.Env):
             self.render()
         return obs[0], info
 
-    def _run_shadow(self, k0: int, n: int):
-        """Advance the shadow base-only run over the agent step that started at ``k0`` (the same
-        noise rows); ``(Σ e1², Σ u²)`` over its ``n`` control steps, or None once it diverged."""
-        if self._shadow is None:
-            return None
-        self._shadow["k"] = k0
-        done, diverged, sum_e2, _, sum_u2, *_ = residual_agent_step(
-            self._consts, self._shadow, 0, *self._tables, self._noise, self._no_terms, self._scratch, n, 0.0, True,
-            np.empty((1, self.observation_space.shape[0]), dtype=np.float32))
-        if diverged:
-            self._shadow = None
-            return None
-        return sum_e2 / n, sum_u2 / n
-
     def step(self, action):
-        a = action_to_float(action)
-        res = a * self.residual_scale
         obs = np.empty((1, self.observation_space.shape[0]), dtype=np.float32)
-        done, diverged, sum_e2, max_e, sum_u2, penalty, e1, torque, k = self._run(self.action_every, a, obs)
-        if diverged:
-            reward = self.divergence_reward
-            e_rms = float("nan")
-        else:
-            e_rms = math.sqrt(sum_e2 / done)
-            error_term = math.log10(1.0 + e_rms / self.error_floor)
-            torque_term = math.log10(1.0 + math.sqrt(sum_u2 / done)) if self.torque_weight else 0.0
-            shadow = self._run_shadow(k - done, done) if self.reward_baseline == "base" else None
-            if shadow is not None:  # differences first, so the base itself earns exactly 0
-                error_term -= math.log10(1.0 + math.sqrt(shadow[0]) / self.error_floor)
-                if self.torque_weight:
-                    torque_term -= math.log10(1.0 + math.sqrt(shadow[1]))
-            reward = -error_term - penalty
-            if self.torque_weight:
-                reward -= self.torque_weight * torque_term
-        info = {
-            "time": k * self.fjm.dt, "e1_rms": e_rms, "e1_max": max_e, "e1": e1, "torque": torque,
-            "torque_rms": math.sqrt(sum_u2 / max(done, 1)), "residual": res, "diverged": diverged,
-        }
+        _, reward, time, e_rms, e_max, e1, torque, torque_rms, residual, diverged = self._run(
+            self.action_every, action_to_float(action), obs)
+        info = {"time": time, "e1_rms": e_rms, "e1_max": e_max, "e1": e1, "torque": torque, "torque_rms": torque_rms,
+                "residual": residual, "diverged": diverged}
         if self.render_mode == "human":
             self.render()
-        return obs[0], float(reward), diverged, False, info
+        return obs[0], reward, diverged, False, info
 
     @property
     def time(self) -> float:

@@ -154,31 +154,46 @@ def agent_observation(g, e, obs, i):
 
 
 @njit
-def residual_agent_step(consts, episodes, i, dist_terms, ref_terms, noise, terms, scratch, n, action, base_only, obs):
-    """One agent step of episode ``i`` in one call: :func:`residual_control_steps`, then the
-    observation (:func:`residual_observation`, :func:`agent_observation`) and the action's
-    penalty; ``e.k`` is advanced by the steps done and ``e.prev_action`` becomes ``action``.
+def residual_agent_step(consts, episodes, shadows, i, dist_terms, ref_terms, noise, terms, scratch, n, action,
+                        base_only, obs):
+    """One agent step of episode ``i`` in one call: :func:`residual_control_steps`, with
+    ``reward_baseline="base"`` the shadow base-only run over the same control steps, then the
+    observation (:func:`residual_observation`, :func:`agent_observation`), the reward and the
+    step's info values; ``e.k`` is advanced by the steps done and ``e.prev_action`` becomes
+    ``action``. Both FJMResidual-v0 envs call it, so the reward is written here alone.
 
     :param consts: an array of one :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record.
     :param episodes: an array of :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` records
         (one for FJMResidualEnv; the vector env passes all its copies' with the copy's index
         ``i``, as a slice per copy would cost reference counting), of which record ``i`` is
         advanced.
+    :param shadows: as many :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` records, the
+        shadow base-only runs of ``reward_baseline="base"`` (``g.reward_baseline`` 1; else not
+        read): record ``i`` starts as a copy of episode ``i`` at its reset, with ``alive`` 1, and
+        runs the base controller alone over each agent step's control steps (the same noise rows
+        and time-only terms); once it diverges ``alive`` is 0 and it is not run again.
     :param dist_terms, ref_terms, noise, terms, scratch: the episode's tables, as
         :func:`residual_control_steps` takes them.
     :param n: control steps (``action_every`` for an agent step; 0: only the observation, a reset's).
     :param action: the agent's action in [-1, 1]; the residual is ``action·residual_scale``.
-    :param base_only: the base controller alone (:func:`residual_control_steps`); the observation
-        then shows the previous action 0, and neither ``e.filt`` nor ``e.prev_action`` changes
-        (penalty 0).
+    :param base_only: the base controller alone (:func:`residual_control_steps`: a reset's run-up
+        and observation); the observation then shows the previous action 0, neither ``e.filt``
+        nor ``e.prev_action`` changes, the shadow is not run and the reward is 0.
     :param obs: float32 observations, one row per episode: row ``i`` is written.
-    :returns: ``(steps done, diverged, Σ e1², max |e1|, Σ u², penalty, e1, torque, k)``: those of
-        :func:`residual_control_steps`, the reward's action penalty ``effort_weight·a² +
-        chatter_weight·(a − a_prev)²``, and the true ``e1`` (rad), the base's torque
-        ``sig.torque`` (N·m) and the step index ``e.k`` at the end.
+    :returns: ``(steps done, reward, time, e1_rms, e1_max, e1, torque, torque_rms, residual,
+        diverged)``: FJMResidual-v0's reward (0 with ``base_only``) and the values of its step's
+        info, in its order: the time ``e.k·dt`` (s) at the end, the RMS of the true ``e1`` (rad;
+        NaN if diverged or with ``base_only``) and its max ``|e1|`` over the control steps,
+        ``e1`` at the end, the base's torque ``sig.torque`` (N·m) at the last step, the RMS of
+        the torque the plant received, ``action·residual_scale`` (res), whether the plant
+        diverged.
 
-    The observation's "previous action" is ``action`` when the action is held (``filt_coef`` 1),
-    else the applied action at the step's end, ``e.filt / residual_scale``.
+    The reward: the divergence reward if the plant diverged, else ``−log10(1 + e1_rms /
+    error_floor) − effort_weight·a² − chatter_weight·(a − a_prev)² − torque_weight·log10(1 +
+    torque_rms / 1 N·m)``; relative to the base, the shadow's error and torque terms over the same
+    steps are subtracted from the episode's first (so the base itself earns exactly 0). The
+    observation's "previous action" is ``action`` when the action is held (``filt_coef`` 1), else
+    the applied action at the step's end, ``e.filt / residual_scale``.
 
     Every plain array must be C-contiguous: the control steps read borrowed views of them
     (:mod:`fjm_gym._views`). Needed: without them numba counts references to the arrays at every
@@ -193,10 +208,29 @@ def residual_agent_step(consts, episodes, i, dist_terms, ref_terms, noise, terms
     g = consts[0]
     e = episodes[i]
     target = 0.0 if base_only else action * g.residual_scale
+    dist_b, ref_b, noise_b, terms_b, scratch_b = (borrow_matrix(dist_terms), borrow_matrix(ref_terms),
+                                                  borrow_matrix(noise), borrow_matrix(terms), borrow(scratch))
     done, diverged, sum_e2, max_e, sum_u2 = residual_control_steps(
-        g, e, borrow_matrix(dist_terms), borrow_matrix(ref_terms), borrow_matrix(noise), borrow_matrix(terms),
-        borrow(scratch), n, target, base_only)
+        g, e, dist_b, ref_b, noise_b, terms_b, scratch_b, n, target, base_only)
     e.k += done
+    # The shadow base-only run over the same steps, while it has not diverged: its mean squares
+    # over the agent step (none once it diverged: the plain reward).
+    relative = False
+    base_e2 = 0.0
+    base_u2 = 0.0
+    if g.reward_baseline != 0 and not base_only and not diverged:
+        sh = shadows[i]
+        if sh.alive != 0:
+            sh.k = e.k - done
+            sh_done, sh_diverged, sh_e2, _, sh_u2 = residual_control_steps(
+                g, sh, dist_b, ref_b, noise_b, terms_b, scratch_b, done, 0.0, True)
+            sh.k += sh_done
+            if sh_diverged:
+                sh.alive = 0
+            else:
+                relative = True
+                base_e2 = sh_e2 / done
+                base_u2 = sh_u2 / done
     if base_only:
         shown = 0.0
     elif g.filt_coef == 1.0:
@@ -205,12 +239,27 @@ def residual_agent_step(consts, episodes, i, dist_terms, ref_terms, noise, terms
         shown = e.filt / g.residual_scale
     residual_observation(e, shown)
     agent_observation(g, e, obs, i)
-    penalty = 0.0
+    reward = 0.0
+    e_rms = math.nan
     if not base_only:
         # Python's ``(a - a_prev) ** 2`` is libm's pow, which differs from a product in the last
         # bit for about 1 % of float32 pairs; the exponent read at run time keeps LLVM from
-        # making pow(x, 2.0) a product.
+        # making pow(x, 2.0) a product (the bit-for-bit tests against recorded runs need pow).
         penalty = g.effort_weight * action * action + g.chatter_weight * math.pow(action - e.prev_action,
                                                                                   g.chatter_exponent)
         e.prev_action = action
-    return done, diverged, sum_e2, max_e, sum_u2, penalty, e.out.e1, e.s.sig.torque, e.k
+        if diverged:
+            reward = g.divergence_reward
+        else:
+            e_rms = math.sqrt(sum_e2 / done)
+            error_term = math.log10(1.0 + e_rms / g.error_floor)
+            torque_term = math.log10(1.0 + math.sqrt(sum_u2 / done)) if g.torque_weight != 0.0 else 0.0
+            if relative:  # differences first, so the base itself earns exactly 0
+                error_term -= math.log10(1.0 + math.sqrt(base_e2) / g.error_floor)
+                if g.torque_weight != 0.0:
+                    torque_term -= math.log10(1.0 + math.sqrt(base_u2))
+            reward = -error_term - penalty
+            if g.torque_weight != 0.0:
+                reward -= g.torque_weight * torque_term
+    return (done, reward, e.k * g.dt, e_rms, max_e, e.out.e1, e.s.sig.torque, math.sqrt(sum_u2 / max(done, 1)),
+            action * g.residual_scale, diverged)

@@ -30,8 +30,6 @@ __all__ = ["FJMResidualVectorEnv", "UNSUPPORTED_OPTIONS"]
 #: Options of FJMResidual-v0 the vector env refuses (``ValueError``), with the reason.
 UNSUPPORTED_OPTIONS = {
     "env": "one FJM-v0 env to wrap cannot serve several copies; pass scenario= and FJM-v0's keywords",
-    "reward_baseline": "the shadow base-only run of reward_baseline='base' is not vectorised; "
-                       "use gym.make_vec('FJMResidual-v0', ..., vectorization_mode='sync')",
 }
 
 #: The keys of a step's info (the fields of :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE`), each with
@@ -39,19 +37,22 @@ UNSUPPORTED_OPTIONS = {
 _INFO_KEYS = RESIDUAL_VECTOR_INFO_DTYPE.names
 
 
-def _agent_steps(actions, skip, copies, consts, dist, ref, noise, shared, scratch, obs, rew, info, terminated,
-                 truncated):
+def _agent_steps(actions, skip, copies, shadows, consts, dist, ref, noise, shared, scratch, obs, rew, info,
+                 terminated, truncated):
     """One FJMResidual-v0 agent step of every copy ``i`` with ``skip[i]`` False: the env's own
-    agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, ``action_every`` control
-    steps of the one closed-loop step, the observation and the action's penalty) on the copy's
-    record and rows, then ``FJMResidualEnv.step``'s reward and info, in the same operations.
-    Compiled for one core and for all cores (:func:`fjm_gym.vector_env.serial_and_parallel`).
+    agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`: ``action_every`` control
+    steps of the one closed-loop step, the shadow base-only run of ``reward_baseline="base"``,
+    the observation, the reward and the info values) on the copy's records and rows, and the
+    time limit. Compiled for one core and for all cores
+    (:func:`fjm_gym.vector_env.serial_and_parallel`).
 
     :param actions: one float64 action per copy (read for the copies stepped).
     :param skip: bool per copy: not stepped (the copies Gymnasium's next-step autoreset resets).
     :param copies: the copies' episodes (:data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE`: the
         base controller's state, the plant's records, the state, step counters, action filter,
         last estimates and observation), advanced in place.
+    :param shadows: the copies' shadow base-only runs (the same dtype; read only with
+        ``reward_baseline="base"``), advanced in place.
     :param consts: one :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record (the base
         controller's constants, the sensor, the residual's settings and the reward's weights).
     :param dist, ref, noise: the copies' disturbance and reference tables ``(n, rows, 5)``,
@@ -84,29 +85,18 @@ def _agent_steps(actions, skip, copies, consts, dist, ref, noise, shared, scratc
             a = -1.0
         elif a > 1.0:
             a = 1.0
-        done, diverged, sum_e2, max_e, sum_u2, penalty, e1, torque, k = residual_agent_step(
-            consts, copies, i, borrow_block(dist, i, r.n_dist), borrow_block(ref, i, r.n_ref),
+        _, reward, time, e_rms, e_max, e1, torque, torque_rms, residual, diverged = residual_agent_step(
+            consts, copies, shadows, i, borrow_block(dist, i, r.n_dist), borrow_block(ref, i, r.n_ref),
             borrow_block(noise, i, noise.shape[1]), shared_b, borrow_row(scratch, i), g.action_every, a, False, obs)
-        torque_w = g.torque_weight
-        if diverged:
-            reward = g.divergence_reward
-            e_rms = math.nan
-        else:
-            e_rms = math.sqrt(sum_e2 / done)
-            error_term = math.log10(1.0 + e_rms / g.error_floor)
-            torque_term = math.log10(1.0 + math.sqrt(sum_u2 / done)) if torque_w != 0.0 else 0.0
-            reward = -error_term - penalty
-            if torque_w != 0.0:
-                reward -= torque_w * torque_term
         rew[i] = reward
         inf = info[i]
-        inf.time = k * g.dt
+        inf.time = time
         inf.e1_rms = e_rms
-        inf.e1_max = max_e
+        inf.e1_max = e_max
         inf.e1 = e1
         inf.torque = torque
-        inf.torque_rms = math.sqrt(sum_u2 / max(done, 1))
-        inf.residual = a * g.residual_scale
+        inf.torque_rms = torque_rms
+        inf.residual = residual
         inf.diverged = diverged
         r.elapsed += 1
         terminated[i] = diverged
@@ -140,10 +130,10 @@ class FJMResidualVectorEnv(NativeVectorEnv):
 
     ``num_envs`` independent copies of :class:`fjm_agents.residual_env.FJMResidualEnv`
     (FJMResidual-v0) whose agent steps run together in one compiled call: each copy's
-    ``action_every`` control steps (base controller, residual, plant) are the env's own compiled
-    agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`), and the reward,
-    observation and info are computed in the same call by the same operations as
-    ``FJMResidualEnv.step``. So copy ``i`` gives the observations, rewards, terminations,
+    ``action_every`` control steps (base controller, residual, plant), the shadow base-only run of
+    ``reward_baseline="base"``, the observation, the reward and the info values are the env's own
+    compiled agent step (:func:`fjm_agents.residual_kernel.residual_agent_step`, the one place
+    the reward is written). So copy ``i`` gives the observations, rewards, terminations,
     truncations and infos of ``gym.make("FJMResidual-v0", ...)`` reset with the same seed, bit for
     bit (``tests/test_residual_vector_env.py``).
 
@@ -190,7 +180,9 @@ class FJMResidualVectorEnv(NativeVectorEnv):
     Each copy's episode is one record of :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE`, the
     record FJMResidual-v0 keeps of its own episode (the base controller's state, the plant's records
     of :mod:`fjm_gym.records`, the state, step counters, action filter, last estimates and
-    observation), copied from the copy's ``FJMResidualEnv`` at each reset; the constants all copies
+    observation), copied from the copy's ``FJMResidualEnv`` at each reset, and with
+    ``reward_baseline="base"`` a second such record, the copy's shadow base-only run, copied with
+    it (its ``alive`` 0 once it diverged); the constants all copies
     share are one record of :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` (the first copy's,
     with the vector env's time limit), the infos one record per copy of
     :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE` (the info dict's entries are views of
@@ -207,8 +199,7 @@ class FJMResidualVectorEnv(NativeVectorEnv):
     **kwargs)`` (also ``"FJMResidualTrain-v0"``) or ``FJMResidualVectorEnv(num_envs,
     max_episode_steps=10000, parallel=False, render_mode=None, **kwargs)``, with FJMResidual-v0's
     keyword arguments (``scenario``, ``base``, ``residual``, ``action_every``, ..., FJM-v0's
-    keywords). Not supported, with a ``ValueError``: ``env=`` and ``reward_baseline="base"``
-    (:data:`UNSUPPORTED_OPTIONS`). ``reset(seed=s)`` seeds copy ``i`` with ``s + i``, or one seed
+    keywords). Not supported, with a ``ValueError``: ``env=`` (:data:`UNSUPPORTED_OPTIONS`). ``reset(seed=s)`` seeds copy ``i`` with ``s + i``, or one seed
     per copy from a list; ``options`` takes FJMResidual-v0's (``x0``, ``x0_spread``,
     ``start_time``) and ``reset_mask``. ``parallel=True`` runs the copies on all cores (numba
     ``prange``): faster on idle cores, far slower when other work keeps them busy (GNU OpenMP
@@ -221,7 +212,7 @@ class FJMResidualVectorEnv(NativeVectorEnv):
                  render_mode: str | None = None, **kwargs: Any) -> None:
         check_vector_arguments(type(self).__name__, num_envs, max_episode_steps, parallel, render_mode)
         for name, why in UNSUPPORTED_OPTIONS.items():
-            if name in kwargs and not (name == "reward_baseline" and kwargs[name] == "none"):
+            if name in kwargs:
                 raise ValueError(f"FJMResidualVectorEnv does not support {name}={kwargs[name]!r}: {why}")
         n = int(num_envs)
         self.num_envs = n
@@ -255,6 +246,7 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         self._consts["sensor"] = env._consts["sensor"]  # the same measurement model in every copy
         self._arrays = {
             "copy": np.zeros(n, RESIDUAL_EPISODE_DTYPE),
+            "shadow": np.zeros(n, RESIDUAL_EPISODE_DTYPE),  # reward_baseline="base": the base-only runs
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "ref": np.zeros((n, max(1, ref.shape[0]), 4)),
             "noise": np.zeros((n, *env._noise.shape)),
             "scratch": np.zeros((n, self._shared.shape[1])),  # each copy's time-only terms beyond the shared ones
@@ -276,6 +268,8 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         # the whole episode record (its n_dist, n_ref; prev_action, elapsed 0 after a reset), as bytes:
         # numpy copies a nested record field by field, slowly
         arr["copy"][i:i + 1].view(np.uint8)[:] = env._ep.view(np.uint8)
+        if env.reward_baseline == "base":  # the shadow run, reset with the copy
+            arr["shadow"][i:i + 1].view(np.uint8)[:] = env._shadow.view(np.uint8)
 
     def _ensure_noise(self, copies: np.ndarray) -> None:
         """Give each of ``copies`` the noise rows of its next agent step, drawn by its env
@@ -323,7 +317,7 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         (``benchmarks/bench_residual_vector.py`` times it apart from ``step``.)"""
         arr = self._arrays
         return (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
-            actions, skip, arr["copy"], self._consts, arr["dist"], arr["ref"], arr["noise"], self._shared,
+            actions, skip, arr["copy"], arr["shadow"], self._consts, arr["dist"], arr["ref"], arr["noise"], self._shared,
             arr["scratch"], obs, rew, info, terminated, truncated)
 
     def step(self, actions):

@@ -29,12 +29,14 @@ def make_pair(env_id: str, n: int, max_steps: int, **kwargs):
     ("FJMResidual-v0", {}, 30, 70, 1.0),  # truncations and autoresets
     ("FJMResidual-v0", {"scenario": "paper-noise", "effort_weight": 0.1}, 250, 260, 0.5),  # the noise ring refills
     ("FJMResidualTrain-v0", {"start_time_max": 0.05}, 20, 45, 1.0),  # randomized tables, snapshot starts
+    ("FJMResidualTrain-v0", {"start_time_max": 0.05, "reward_baseline": "base", "torque_weight": 0.5}, 20, 45, 1.0),
     ("FJMResidual-v0", {"residual": "torque", "torque_weight": 0.5, "action_filter": 5e-4, "base": "cbc"}, 25, 55, 1.0),
     ("FJMResidual-v0", {"residual": "k1-scale", "k1_scale_limit": 0.5, "observation": "reference", "base": "afcfc",
                         "action_every": 7}, 25, 55, 1.0),
     ("FJMResidual-v0", {"residual": "torque", "base": "none", "residual_scale": 5.0, "divergence_reward": -100.0,
                         "state_bound": (100.0, 1e4, 100.0, 30.0)}, 40, 40, 1.0),  # divergences (terminated)
-], ids=["default", "noise", "train", "torque-filter-cbc", "k1-scale-reference-afcfc", "diverging"])
+], ids=["default", "noise", "train", "train-relative-to-base", "torque-filter-cbc", "k1-scale-reference-afcfc",
+        "diverging"])
 def test_residual_vector_env_equals_sync_vector_env(env_id, kwargs, max_steps, n_steps, amplitude):
     vec, ref = make_pair(env_id, 3, max_steps, **kwargs)
     assert vec.reset(seed=0)[0].dtype == np.float32
@@ -57,6 +59,40 @@ def test_parallel_equals_serial_and_reset_options():
     obs, info = b.reset(options={"reset_mask": mask})
     assert info["_time"].tolist() == [False, True, False] and info["time"][1] == 0.0
     np.testing.assert_array_equal(obs[[0, 2]], before[[0, 2]])  # the others keep their last observation
+
+
+@pytest.mark.parametrize("parallel", [False, True], ids=["serial", "parallel"])
+def test_reward_relative_to_the_base_equals_the_single_env(parallel):
+    """reward_baseline="base": each copy's shadow base-only run is advanced with it and reset with
+    it, so copy i is a single FJMResidualEnv bit for bit, through the shadow's divergence (then the
+    plain reward) and autoresets after terminations and truncations."""
+    # Without noise the base alone passes |q̇| = 5.3 rad/s 7 agent steps into the paper's episode
+    # (its peak is 5.50 rad/s); residuals of 0.8 to 1 on α1 keep the plant below it (5.1 to 5.2).
+    # Copies 0 and 1 act so (their shadows diverge, their episodes run on to the time limit), copy 2
+    # acts 0 (it is the base: reward 0, then it diverges).
+    kwargs = dict(scenario="paper", residual_scale=0.2, state_bound=(100.0, 5.3, 100.0, 1e4), torque_weight=0.3,
+                  reward_baseline="base")
+    vec = FJMResidualVectorEnv(3, max_episode_steps=25, parallel=parallel, **kwargs)
+    ref = SyncVectorEnv([lambda: gym.make("FJMResidual-v0", max_episode_steps=25, **kwargs) for _ in range(3)],
+                        autoreset_mode=AutoresetMode.NEXT_STEP)
+    a, b = vec.reset(seed=7), ref.reset(seed=7)
+    np.testing.assert_array_equal(a[0], b[0])
+    rng = np.random.default_rng(1)
+    shadow_deaths = terminations = truncations = 0
+    for t in range(60):
+        actions = np.array([[rng.uniform(0.8, 1.0)], [rng.uniform(0.8, 1.0)], [0.0]], dtype=np.float32)
+        alive = vec._arrays["shadow"]["alive"].copy()
+        a, b = vec.step(actions), ref.step(actions)
+        assert_same_step(a, b, t)
+        shadow_deaths += int(np.sum(alive[:2] > vec._arrays["shadow"]["alive"][:2]))
+        terminations += int(a[2].sum())
+        truncations += int(a[3].sum())
+        assert not a[2][:2].any(), t
+        if not a[2][2]:
+            assert a[1][2] == 0.0, t  # the base against itself (or copy 2's reset step)
+    # copies 0 and 1: two whole episodes of 25 steps and a reset step each, their shadows diverging in
+    # each; copy 2 terminated in its first episode and later ones
+    assert shadow_deaths >= 4 and terminations >= 2 and truncations >= 4, (shadow_deaths, terminations, truncations)
 
 
 def test_records_match_the_env():
@@ -110,7 +146,7 @@ def test_episode_and_constants_records_nest_the_layers_records():
     (lambda: FJMResidualVectorEnv(2, max_episode_steps=0), ValueError, "max_episode_steps"),
     (lambda: FJMResidualVectorEnv(2, parallel=1), TypeError, "parallel"),
     (lambda: FJMResidualVectorEnv(2, render_mode="human"), ValueError, "render_mode"),
-    (lambda: FJMResidualVectorEnv(2, reward_baseline="base"), ValueError, "reward_baseline"),
+    (lambda: FJMResidualVectorEnv(2, reward_baseline="shadow"), ValueError, "reward_baseline"),  # FJMResidualEnv's
     (lambda: FJMResidualVectorEnv(2, env=gym.make("FJM-v0")), ValueError, "env="),
     (lambda: FJMResidualVectorEnv(2, base="pid"), ValueError, "base must be one of"),  # FJMResidualEnv's own check
     (lambda: FJMResidualVectorEnv(2).step(np.zeros(2)), RuntimeError, "reset"),
