@@ -46,7 +46,8 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
     with the residual entering the base controller. Returns ``(steps done, diverged, Σ e1², max
     |e1|, Σ u²)`` over the true ``e1`` and the torque the plant received at each step.
 
-    Inlined into :func:`residual_agent_step`, which hands it borrowed views of its arrays
+    Inlined into :func:`residual_agent_step` (twice: the episode and the shadow run of
+    ``reward_baseline="base"``), which hands it borrowed views of its arrays
     (:mod:`fjm_gym._views`).
     """
     if base_only:
