@@ -49,9 +49,8 @@ def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise,
     sin_q = math.sin(x[0])
     # The RBCFC needs sin of the measured q, the plant's first RK4 stage sin of the true q: one sin
     # when they are the same number: a reading of the true state (``out.x`` is ``x``), told by the
-    # sensor's record (with the test of the numbers alone, the batch simulator's RBCFC episodes ran
-    # 4 % slower: issue 10), or an equal reading (a zero is left out: ±0 are equal but their sines
-    # differ in sign).
+    # sensor's record (a test of the numbers alone made the batch simulator's RBCFC episodes 4 %
+    # slower), or an equal reading (a zero is left out: ±0 are equal but their sines differ in sign).
     if exact or (mx[0] == x[0] and x[0] != 0.0):
         sin_m = sin_q
     elif kind == RBCFC_ID:
