@@ -4,7 +4,8 @@
     python benchmarks/side_by_side.py --base 86513e8 --rounds 1 --bench bench_env
 
 ``--base`` is checked out into a temporary git worktree; the other side is this checkout (its
-working tree, uncommitted changes included). Each round runs every benchmark once for each side,
+working tree, uncommitted changes included). ``--bench bench_batch`` (not run by default) runs this
+checkout's ``benchmarks/bench_batch.py`` on both sides; ``--cpu N`` pins every process to core N. Each round runs every benchmark once for each side,
 in alternating order (the side that goes first changes from round to round), so a change of the
 machine's load hits both. Each benchmark is the revision's *own* script
 (``benchmarks/<name>.py``) in a fresh process with that revision's packages first on the path and
@@ -36,7 +37,10 @@ BENCHMARKS = {
     "bench_core": ["--quick"],
     "bench_env": ["--steps", "50000", "--repeats", "5"],
     "bench_residual": ["--steps", "10000", "--repeats", "5"],
+    "bench_batch": [],
 }
+#: Benchmarks whose script is this checkout's on both sides (they call only an API every revision has).
+THIS_SCRIPT = {"bench_batch"}
 _NUMBER = re.compile(r"[-+]?(?:\d[\d,]*\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
 
 
@@ -51,12 +55,14 @@ def _python_path(tree: Path, scratch: Path) -> str:
     return os.pathsep.join([str(links), str(tree)])
 
 
-def _run(tree: Path, scratch: Path, name: str, args: list[str]) -> list[str]:
-    script = tree / "benchmarks" / f"{name}.py"
+def _run(tree: Path, scratch: Path, name: str, args: list[str], cpu: int | None = None) -> list[str]:
+    script = (ROOT if name in THIS_SCRIPT else tree) / "benchmarks" / f"{name}.py"
     if not script.is_file():
         return []
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(scratch / "path"), str(tree)]), FJM_GYM_CACHE_DIR=str(scratch / "cache"), NUMBA_CACHE_DIR=str(scratch / "numba"))
-    done = subprocess.run([sys.executable, str(script), *args], cwd=scratch, env=env, capture_output=True, text=True)
+    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
+    done = subprocess.run([sys.executable, str(script), *args], cwd=scratch, env=env, capture_output=True, text=True,
+                          preexec_fn=pin)
     if done.returncode != 0:
         raise RuntimeError(f"{script} failed ({done.returncode}):\n{done.stderr[-3000:]}")
     return done.stdout.splitlines()
@@ -85,11 +91,15 @@ def main() -> None:
     parser.add_argument("--no-warmup", action="store_true",
                         help="count the first run of each side too (it fills the numba caches)")
     parser.add_argument("--bench", action="append", choices=sorted(BENCHMARKS),
-                        help="only this benchmark (repeatable); default: all")
+                        help="only this benchmark (repeatable); default: all but bench_batch")
+    parser.add_argument("--cpu", type=int, default=None,
+                        help="run every benchmark process on this core alone (default: any core)")
     args = parser.parse_args()
     if args.rounds < 1:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
-    names = args.bench or list(BENCHMARKS)
+    if args.cpu is not None and args.cpu not in os.sched_getaffinity(0):
+        parser.error(f"--cpu must be one of this process's cores {sorted(os.sched_getaffinity(0))}, got {args.cpu}")
+    names = args.bench or [name for name in BENCHMARKS if name not in THIS_SCRIPT]
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", args.base], capture_output=True,
                             text=True, check=True).stdout.strip()
     with tempfile.TemporaryDirectory(prefix="side_by_side_") as tmp:
@@ -106,14 +116,14 @@ def main() -> None:
             if not args.no_warmup:  # fill each side's numba cache, so that no round counts a compile
                 for name in names:
                     for tree, scratch in sides.values():
-                        _run(tree, scratch, name, BENCHMARKS[name])
+                        _run(tree, scratch, name, BENCHMARKS[name], args.cpu)
                 print("warm-up done", file=sys.stderr, flush=True)
             for r in range(args.rounds):
                 order = ["base", "this"] if r % 2 == 0 else ["this", "base"]
                 for name in names:
                     for side in order:
                         tree, scratch = sides[side]
-                        for line in _run(tree, scratch, name, BENCHMARKS[name]):
+                        for line in _run(tree, scratch, name, BENCHMARKS[name], args.cpu):
                             kv = _key_and_value(line)
                             if kv is not None:
                                 values[name][side][kv[0]].append(kv[1])

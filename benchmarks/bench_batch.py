@@ -1,0 +1,55 @@
+"""The batch simulator's speed with many repeats: the lines of ``bench_core`` figures 1 and 3 that
+a revision of the core must keep (one core, wall clock).
+
+    python benchmarks/bench_batch.py                  # ~1 minute once compiled
+    python benchmarks/side_by_side.py --base 86513e8 --bench bench_batch --rounds 5 --cpu 1
+
+For RBCFC, CBC and AFCFC: the median over ``--repeats`` calls of ``run_batch`` of four 10 s
+paper-scenario episodes (seeds 0–3, ``workers=1``, metrics only), after an uncounted warm call;
+then one recorded 10 s RBCFC episode (``record_every=1``). It uses only ``run_batch`` and
+``Episode``, which every revision since the first has, so ``side_by_side.py`` runs this file of
+this checkout on both sides (``--cpu 1`` pins both to one core, away from other work).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+try:
+    from fjm_agents.batch import Episode, run_batch
+except ImportError:  # revisions before the package was named fjm_agents
+    from agents.batch import Episode, run_batch
+
+N_STEPS = 100_000  # 10 s at 10 kHz
+
+
+def median_seconds(fn, repeats: int) -> float:
+    fn()  # compiled and warm
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7, help="timed calls per line (median)")
+    args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    for controller in ("rbcfc", "cbc", "afcfc"):
+        episodes = [Episode(controller, seed) for seed in range(4)]
+        seconds = median_seconds(lambda: run_batch(episodes, n_steps=N_STEPS, workers=1), args.repeats)
+        print(f"{controller} one core: {4 * N_STEPS / seconds / 1e6:.3f} M steps/s (4 episodes of 10 s, median of "
+              f"{args.repeats})")
+    recorded = [Episode("rbcfc", 0)]
+    seconds = median_seconds(lambda: run_batch(recorded, n_steps=N_STEPS, record_every=1, workers=1), args.repeats)
+    print(f"one recorded 10 s RBCFC episode (ms, lower is better): {seconds * 1e3:.2f} ms (median of {args.repeats})")
+
+
+if __name__ == "__main__":
+    main()
