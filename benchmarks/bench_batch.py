@@ -26,6 +26,8 @@ N_STEPS = 100_000  # 10 s at 10 kHz
 
 
 def median_seconds(fn, repeats: int) -> float:
+    """``bench_core.median_time``'s measure, not imported from it: this file runs against older
+    revisions' packages too, which ``bench_core``'s imports do not all find."""
     fn()  # compiled and warm
     times = []
     for _ in range(repeats):
