@@ -281,14 +281,14 @@ class Recording(NamedTuple):
     """What the episode runner records: row ``j`` is the time point ``j·record_every`` (a
     recording the runner is not asked for may be a 1-row placeholder of the same type).
 
-    :param x: ``(m, 4)`` float64, the true state ``[q, q̇, θ, θ̇]`` (rad, rad/s, rad, rad/s).
-    :param ref: ``(m, n_ref)`` float64, the reference's first ``n_ref`` ≤ 5 entries
+    :ivar x: ``(m, 4)`` float64, the true state ``[q, q̇, θ, θ̇]`` (rad, rad/s, rad, rad/s).
+    :ivar ref: ``(m, n_ref)`` float64, the reference's first ``n_ref`` ≤ 5 entries
         ``[y_d, ẏ_d, ÿ_d, …]`` (rad, rad/s, …; one column: y_d alone).
-    :param d: ``(m, 2)`` float64, the true lumped disturbances ``(d1, d2)`` (rad/s², rad/s²).
-    :param u: ``(m,)`` float64, the torque the plant received from that time point on (N·m, the
+    :ivar d: ``(m, 2)`` float64, the true lumped disturbances ``(d1, d2)`` (rad/s², rad/s²).
+    :ivar u: ``(m,)`` float64, the torque the plant received from that time point on (N·m, the
         period's mean; NaN at a step that diverged).
-    :param meas: ``(m, 4)`` float64, the measured state (with ``record_signals``).
-    :param sig: ``(m,)`` of :data:`SIGNALS_DTYPE`, the controller's signals of that step (with
+    :ivar meas: ``(m, 4)`` float64, the measured state (with ``record_signals``).
+    :ivar sig: ``(m,)`` of :data:`SIGNALS_DTYPE`, the controller's signals of that step (with
         ``record_signals``).
     """
 
@@ -305,10 +305,10 @@ class Scratch(NamedTuple):
     so that they outlive the borrowed view and the records the runner's loop takes of them
     (numba frees a local array after its last use).
 
-    :param work: float64, the time-only terms of a step that no shared table holds
+    :ivar work: float64, the time-only terms of a step that no shared table holds
         (:func:`fjm_gym.dynamics.time_terms_width` ``(n_sub)`` entries).
-    :param out: an array of one :data:`fjm_gym.records.TRUE_VALUES` record (the true values at the state).
-    :param meas: an array of one :data:`fjm_gym.records.MEASUREMENT` record (the last measurement).
+    :ivar out: an array of one :data:`fjm_gym.records.TRUE_VALUES` record (the true values at the state).
+    :ivar meas: an array of one :data:`fjm_gym.records.MEASUREMENT` record (the last measurement).
     """
 
     work: np.ndarray
