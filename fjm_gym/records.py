@@ -117,6 +117,7 @@ VECTOR_COPY = np.dtype([
     ("draw_i", _I8),  # next unused uniform number of the copy's row of drawn numbers
     ("n_dist", _I8),  # rows of the copy's disturbance table ...
     ("n_ref", _I8),  # ... and of its reference table
+    ("n_dist_state", _I8),  # rows of its table of the velocity-dependent disturbance terms (the step's)
 ], align=True)
 
 #: What every copy of one :class:`fjm_gym.vector_env.FJMVectorEnv` shares (one record).
