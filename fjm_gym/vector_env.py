@@ -83,13 +83,13 @@ def _prefetch_row(table, k):
         line += 64
 
 
-def state_dependent_rows(dist_terms: np.ndarray) -> np.ndarray:
+def _state_dependent_rows(dist_terms: np.ndarray) -> np.ndarray:
     """The rows of the disturbance table ``dist_terms`` that
     :func:`fjm_gym.disturbances.disturbance_state_part` reads (the velocity-dependent kinds, in
     their order), i.e. all a step of the plant needs when its time-only terms come as a row:
     the same sums, bit for bit (the other rows add nothing to them), without looping over the
-    time-only rows at every RK4 stage (measured: the compiled step 4.5 % faster with the default
-    disturbance, two of four rows)."""
+    time-only rows at every RK4 stage (measured: 3.7 % fewer instructions in the compiled step
+    with the default disturbance, two of four rows; callgrind, 1024 copies, random actions)."""
     return dist_terms[dist_terms[:, 1] > KIND_STEP]
 
 
@@ -190,7 +190,7 @@ def _step_copies(actions, autoreset, copies, consts, dist, dist_state, ref, draw
     :param copies: the copies' records (:data:`fjm_gym.records.VECTOR_COPY`), advanced in place.
     :param consts: one :data:`fjm_gym.records.VECTOR_CONSTANTS` record.
     :param dist, ref: the copies' disturbance and reference tables ``(n, rows, 5)``, ``(n, rows, 4)``.
-    :param dist_state: the copies' velocity-dependent rows of ``dist`` (:func:`state_dependent_rows`,
+    :param dist_state: the copies' velocity-dependent rows of ``dist`` (:func:`_state_dependent_rows`,
         ``c.n_dist_state`` of them), what the plant's step reads (``dist`` serves the resets and the
         time-only terms a copy computes itself).
     :param drawn: each copy's uniform numbers for its resets; ``noise`` its noise block.
@@ -553,8 +553,8 @@ class FJMVectorEnv(NativeVectorEnv):
 
     def _set_state_rows(self, copies: Any, dist_terms: np.ndarray) -> None:
         """Give ``copies`` (an index or a slice) the velocity-dependent rows of ``dist_terms``
-        (:func:`state_dependent_rows`) as their table for the plant's step."""
-        rows = state_dependent_rows(dist_terms)
+        (:func:`_state_dependent_rows`) as their table for the plant's step."""
+        rows = _state_dependent_rows(dist_terms)
         self._dist_state[copies, :rows.shape[0]] = rows
         self._copies["n_dist_state"][copies] = rows.shape[0]
 
