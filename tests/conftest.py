@@ -11,6 +11,30 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 
+def _worker_kernel_cache(worker: str) -> str:
+    """The kernel cache directory of pytest-xdist worker ``worker`` (``gw0``, ``gw1``, …): a
+    subdirectory ``xdist-<worker>`` of ``FJM_GYM_CACHE_DIR`` or ``NUMBA_CACHE_DIR`` if one is set,
+    else of ``tests/__pycache__`` (git ignores it).
+
+    Workers never share a cache: numba's cache index (``numba.core.caching.IndexDataCacheFile.save``)
+    is read, extended and written back without a lock, so two processes saving overloads of one
+    kernel at the same moment can leave an index entry pointing at the other overload's code
+    (numba issue #10128 reports the same race for gufuncs, as segfaults). The names are stable,
+    so a worker's cache is warm in the next run.
+
+    :param worker: the worker's id, ``PYTEST_XDIST_WORKER``.
+    """
+    base = (os.environ.get("FJM_GYM_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR")
+            or os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__"))
+    return os.path.join(base, f"xdist-{worker}")
+
+
+# Before any test module imports fjm_gym (which reads the variable once, at import); subprocesses
+# started by the tests inherit it, so they share their worker's cache and stay serial with it.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ["FJM_GYM_CACHE_DIR"] = _worker_kernel_cache(os.environ["PYTEST_XDIST_WORKER"])
+
+
 @pytest.fixture
 def python_step_loop():
     """The Gymnasium loop ``env.step(policy.predict(obs))`` from ``env.reset(seed=seed)``: returns the
