@@ -19,8 +19,8 @@ def _worker_kernel_cache(worker: str) -> str:
     Workers never share a cache: numba's cache index (``numba.core.caching.IndexDataCacheFile.save``)
     is read, extended and written back without a lock, so two processes saving overloads of one
     kernel at the same moment can leave an index entry pointing at the other overload's code
-    (numba issue #10128 reports the same race for gufuncs, as segfaults). The names are stable,
-    so a worker's cache is warm in the next run.
+    (https://github.com/numba/numba/issues/10128 reports such a race for gufuncs, as segfaults).
+    The names are stable, so a worker's cache is warm in the next run.
 
     :param worker: the worker's id, ``PYTEST_XDIST_WORKER``.
     """
