@@ -60,7 +60,8 @@ def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefin
     :param record_signals: record the measurement and the controller's signals too.
     :param res_channel: the replayed residual's channel (``fjm_agents.residual_channels.CHANNEL_*``;
         ``CHANNEL_NONE``: none), with its action filter's ``res_filt_coef``, the base's ``res_k1``
-        and the k1-scale clip ``res_k1_limit`` (rad/s).
+        and the k1-scale clip ``res_k1_limit`` (rad/s): the record's nested ``residual``
+        (:data:`fjm_agents.records.RESIDUAL_SETTINGS_DTYPE`).
     """
     if kind not in KIND_IDS:
         raise ValueError(f"kind must be one of {sorted(KIND_IDS)}, got {kind!r}")
@@ -73,8 +74,8 @@ def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefin
     values = {"kind": KIND_IDS[kind], "u_max": u_max, "n_steps": n_steps, "mse_lo": definitions.mse_window[0],
               "mse_hi": definitions.mse_window[1], "steady_start": definitions.steady_start,
               "settle_fraction": definitions.settle_fraction, "record_every": record_every,
-              "record_signals": int(record_signals), "res_channel": res_channel, "res_filt_coef": res_filt_coef,
-              "res_k1": res_k1, "res_k1_limit": res_k1_limit}
+              "record_signals": int(record_signals),
+              "residual": (res_channel, res_filt_coef, res_k1, res_k1_limit)}  # RESIDUAL_SETTINGS_DTYPE's order
     run = np.zeros(1, RUN_SETTINGS_DTYPE)
     run[0] = tuple(values[name] for name in RUN_SETTINGS_DTYPE.names)  # one assignment: 4 µs, not 9 by field
     return run
@@ -104,7 +105,7 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
         when ``sensor.noisy``.
     :param terms: the time-only terms of the first ``terms.shape[0]`` steps
         (:func:`fjm_gym.dynamics.fill_time_terms`, shared by episodes); later steps compute their own.
-    :param res_target: with ``run.res_channel`` ≥ 0, ``res_target[k]`` is the agent's residual held
+    :param res_target: with ``run.residual.channel`` ≥ 0, ``res_target[k]`` is the agent's residual held
         at step ``k``, replayed into the controller exactly as FJMResidual-v0 applies it
         (:func:`fjm_agents.residual_channels.residual_inputs`); else not read.
     :param metrics: output, an array of one :data:`fjm_agents.records.METRICS_DTYPE` record
@@ -126,7 +127,8 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
     kind, u_max, n_steps = run.kind, run.u_max, run.n_steps
     mse_lo, mse_hi, steady_start, settle_fraction = run.mse_lo, run.mse_hi, run.steady_start, run.settle_fraction
     rec_every, rec_signals = run.record_every, run.record_signals != 0
-    res_channel, res_filt_coef, res_k1, res_k1_limit = run.res_channel, run.res_filt_coef, run.res_k1, run.res_k1_limit
+    residual = run.residual
+    res_channel = residual.channel
     work, out, meas = scratch
     rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig = recording
     # The records (fjm_gym.records, fjm_agents.records) and their nested fields carry no reference count.
@@ -202,8 +204,7 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
             step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
         diverged, u, applied, b1, b2 = closed_loop_step(
             kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, k,
-            res_channel, res_target[k] if res_channel >= 0 else 0.0, applied, res_filt_coef, res_k1, res_k1_limit,
-            dist_terms, row, b1, b2)
+            residual, res_target[k] if res_channel >= 0 else 0.0, applied, dist_terms, row, b1, b2)
         if record:
             rec_u[r] = math.nan if diverged else u  # a torque not followed by a state is not recorded
             if rec_signals:

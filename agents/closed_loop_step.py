@@ -23,14 +23,14 @@ __all__ = ["closed_loop_step"]
 
 @njit_inline
 def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, i,
-                     res_channel, res_target, res_applied, res_filt_coef, res_k1, res_k1_limit,
-                     dist_terms, row, b1_0, b2_0):
+                     residual, res_target, res_applied, dist_terms, row, b1_0, b2_0):
     """One control step of controller ``kind`` on the FJM plant, from the state ``x``.
 
     1. measurement: ``meas`` (:data:`fjm_gym.records.MEASUREMENT`) = the measured state and the
        reference, from ``out`` (:data:`fjm_gym.records.TRUE_VALUES`, the true values at ``x``)
        with noise row ``i`` and the sensor's record ``sensor`` (:func:`fjm_gym.step_kernel.measure`);
-    2. residual (``res_channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
+    2. residual (``residual``: a :data:`fjm_agents.records.RESIDUAL_SETTINGS_DTYPE` record;
+       with ``residual.channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
        agent's ``res_target`` and the previously applied ``res_applied``);
     3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; state record ``s``,
        constants record ``c`` (:mod:`fjm_agents.records`), its torque of action 1 ``u_max``), which
@@ -59,9 +59,8 @@ def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise,
         sin_m = 0.0  # not read by the other controllers
     a1_res = 0.0
     u_res = 0.0
-    if res_channel >= 0:
-        a1_res, u_res, res_applied = residual_inputs(res_channel, res_target, res_applied, res_filt_coef, res_k1,
-                                                     res_k1_limit, mx[0] - mref[0])
+    if residual.channel >= 0:
+        a1_res, u_res, res_applied = residual_inputs(residual, res_target, res_applied, mx[0] - mref[0])
     # meas.x and meas.ref are views of the record's memory, without reference counting
     controller_act_sin(kind, s, c, mx, sin_m, mref, a1_res, u_res, u_max)
     diverged, _, u, b1, b2 = plant_period(plant, x, s.sig.action, act, dist_terms, row, sin_q, b1_0, b2_0, out)

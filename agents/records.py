@@ -228,6 +228,25 @@ def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
         start += width
 
 
+# -- a learned residual's settings (fjm_agents.residual_channels.residual_inputs) --
+# The episode runner replays a residual (RUN_SETTINGS_DTYPE's "residual") exactly as FJMResidual-v0
+# applies it (RESIDUAL_CONSTANTS_DTYPE's "residual"): both hand this one record to the closed-loop step.
+
+__all__ += ["RESIDUAL_SETTINGS_FIELDS", "RESIDUAL_SETTINGS_DTYPE"]
+
+#: Where a learned residual enters the base controller and how, ``(name, dtype, shape, unit,
+#: meaning)``; the fields of :data:`RESIDUAL_SETTINGS_DTYPE`.
+RESIDUAL_SETTINGS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("channel", np.int64, (), "",
+     "where the residual enters (fjm_agents.residual_channels.CHANNEL_*; CHANNEL_NONE (-1): no residual)"),
+    ("filt_coef", np.float64, (), "1",
+     "the action filter's coefficient 1 − exp(−dt/τ) (1: no filter, the residual is held as given)"),
+    ("k1", np.float64, (), "1/s", "the base's gain k1 (channel k1-scale; else unused, 0)"),
+    ("k1_limit", np.float64, (), "rad/s", "the clip of the k1-scale residual on α1 (inf: none)"),
+)
+
+RESIDUAL_SETTINGS_DTYPE = _dtype(RESIDUAL_SETTINGS_FIELDS)
+
 # -- the episode runner (fjm_agents.closed_loop.run_closed_loop) --
 # It takes an array of one record of its settings (RUN_SETTINGS_DTYPE), writes the episode's
 # metrics into an array of one METRICS_DTYPE record, records into a Recording of arrays and
@@ -238,7 +257,7 @@ __all__ += ["RUN_SETTINGS_FIELDS", "RUN_SETTINGS_DTYPE", "METRICS_FIELDS", "METR
 #: One episode's settings, ``(name, dtype, shape, unit, meaning)``: the controller, the length,
 #: the metric definitions (:class:`fjm_agents.metrics.MetricDefinitions`), what is recorded and
 #: the learned residual replayed (as FJMResidual-v0 applies it,
-#: :func:`fjm_agents.residual_channels.residual_inputs`; "res" is the channel's unit).
+#: :func:`fjm_agents.residual_channels.residual_inputs`).
 RUN_SETTINGS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
     ("kind", np.int64, (), "", "the controller's id (fjm_agents.controller_ids.KIND_IDS; NONE_ID: the residual alone)"),
     ("u_max", np.float64, (), "N·m", "the controller's torque of the action 1"),
@@ -249,11 +268,8 @@ RUN_SETTINGS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] =
     ("settle_fraction", np.float64, (), "1", "t_s is the first time |e1| <= settle_fraction·|e1(0)|"),
     ("record_every", np.int64, (), "", "record every record_every-th time point (0: no recording)"),
     ("record_signals", np.int64, (), "", "1: also record the measurement and the controller's signals; 0: not"),
-    ("res_channel", np.int64, (), "",
-     "where the replayed residual enters (fjm_agents.residual_channels.CHANNEL_*; CHANNEL_NONE (-1): none)"),
-    ("res_filt_coef", np.float64, (), "1", "the action filter's coefficient (1: the residual is held as given)"),
-    ("res_k1", np.float64, (), "1/s", "the base's gain k1 (channel k1-scale; else unused)"),
-    ("res_k1_limit", np.float64, (), "rad/s", "the clip of the k1-scale residual on α1 (inf: none)"),
+    ("residual", RESIDUAL_SETTINGS_DTYPE, (), "",
+     "the replayed residual's settings (RESIDUAL_SETTINGS_FIELDS; channel CHANNEL_NONE (-1): none)"),
 )
 
 #: One episode's tracking metrics, ``(name, dtype, shape, unit, meaning)``, in the order of
@@ -344,11 +360,12 @@ RESIDUAL_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], 
     ("kind", np.int64, (), "", "the base controller's id (fjm_agents.controller_ids)"),
     ("u_max", np.float64, (), "N·m", "torque of the action 1"),
     ("action_every", np.int64, (), "", "control steps per agent step"),
-    ("channel", np.int64, (), "", "where the residual enters (fjm_agents.residual_channels.CHANNEL_*)"),
+    ("residual", RESIDUAL_SETTINGS_DTYPE, (), "",
+     "the agent's residual: its channel, action filter and k1-scale terms (RESIDUAL_SETTINGS_FIELDS)"),
+    ("base_only_residual", RESIDUAL_SETTINGS_DTYPE, (), "",
+     "the settings of no residual (the residual 0 on α1, held), for the base-only runs: a reset's run-up "
+     "and the shadow run of reward_baseline='base'"),
     ("residual_scale", np.float64, (), "res", "the residual of the action 1"),
-    ("filt_coef", np.float64, (), "1", "the action filter's coefficient 1 − exp(−dt/τ) (1: no filter)"),
-    ("k1", np.float64, (), "1/s", "the base's gain k1 (residual='k1-scale'; else 0)"),
-    ("k1_limit", np.float64, (), "rad/s", "the clip of the k1-scale residual on α1"),
     ("effort_weight", np.float64, (), "1", "weight of the action's square in the reward"),
     ("chatter_weight", np.float64, (), "1", "weight of the square of the action's change"),
     ("torque_weight", np.float64, (), "1", "weight of log10(1 + RMS torque / 1 N·m) (0: the term is not computed)"),

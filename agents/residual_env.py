@@ -276,13 +276,16 @@ class FJMResidualEnv(gym.Env):
         # What the compiled agent step reads by name (fjm_agents.records): the constants, and the
         # episode, made again at each reset; the tables beside it are set by reset.
         consts = np.zeros(1, RESIDUAL_CONSTANTS_DTYPE)
+        channel = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]
+        k1 = float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0
         for name, value in (
                 ("c", base_constants), ("kind", KIND_IDS[base]), ("u_max", inner.u_max),
                 ("action_every", self.action_every),
-                ("channel", {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]),
-                ("residual_scale", self.residual_scale), ("filt_coef", self.action_filter_coef),
-                ("k1", float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0),
-                ("k1_limit", self.k1_scale_limit), ("effort_weight", self.effort_weight),
+                # the residual's settings and those of none (the residual 0 on α1, held), each in
+                # RESIDUAL_SETTINGS_DTYPE's order (channel, filt_coef, k1, k1_limit)
+                ("residual", (channel, self.action_filter_coef, k1, self.k1_scale_limit)),
+                ("base_only_residual", (CHANNEL_ALPHA1, 1.0, 0.0, math.inf)),
+                ("residual_scale", self.residual_scale), ("effort_weight", self.effort_weight),
                 ("chatter_weight", self.chatter_weight), ("torque_weight", self.torque_weight),
                 ("error_floor", self.error_floor), ("divergence_reward", self.divergence_reward),
                 ("reward_baseline", int(reward_baseline == "base")), ("max_steps", -1),

@@ -22,8 +22,8 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
     """Run ``n`` control steps of episode ``e`` with the agent's residual ``target`` held.
 
     :param g: the env's constants, a :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record
-        (the base controller ``g.c``, ``g.kind``, the sensor ``g.sensor``, the residual's channel,
-        action filter and k1-scale terms).
+        (the base controller ``g.c``, ``g.kind``, the sensor ``g.sensor``, the residual's settings
+        ``g.residual`` and those of none, ``g.base_only_residual``).
     :param e: the episode, a :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` record, advanced
         in place: the state ``e.x``, the base's state ``e.s``, the actuator ``e.act``, the true
         values ``e.out`` (at step ``e.k`` on entry), the last measurement ``e.meas`` and the
@@ -39,7 +39,8 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
     :param target: the agent's residual (res: the channel's unit), reaching the base through
         the action filter and the channel (:func:`fjm_agents.residual_channels.residual_inputs`).
     :param base_only: no residual at all (a reset's run-up to a snapshot start, the shadow run of
-        ``reward_baseline="base"``): the residual 0 on α1, held, and ``e.filt`` left alone.
+        ``reward_baseline="base"``): the residual 0 on α1, held (``g.base_only_residual``), and
+        ``e.filt`` left alone.
 
     Each step is the one closed-loop step (:func:`fjm_agents.closed_loop_step.closed_loop_step`),
     i.e. exactly ``env.step(base.predict(obs))`` of FJM-v0 (same kernels, same noise row ``k``),
@@ -51,9 +52,9 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
     (:mod:`fjm_gym._views`).
     """
     if base_only:
-        channel, filt_coef, k1, k1_limit, applied = CHANNEL_ALPHA1, 1.0, 0.0, math.inf, 0.0
+        residual, applied = g.base_only_residual, 0.0
     else:
-        channel, filt_coef, k1, k1_limit, applied = g.channel, g.filt_coef, g.k1, g.k1_limit, e.filt
+        residual, applied = g.residual, e.filt
     plant = e.plant
     x = borrow(e.x)  # (a record field too, but a C view of it is faster to index in the RK4 stages)
     sum_e2 = 0.0
@@ -74,7 +75,7 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
             step_time_terms(k, plant.dt, plant.n_sub, dist_terms, ref_terms, row)
         diverged, u, applied, b1, b2 = closed_loop_step(
             g.kind, e.s, g.c, g.u_max, plant, g.sensor, e.act, x, e.out, e.meas, noise, k % n_noise,
-            channel, target, applied, filt_coef, k1, k1_limit, dist_terms, row, b1, b2)
+            residual, target, applied, dist_terms, row, b1, b2)
         if diverged:
             done = j
             break
@@ -193,7 +194,7 @@ def residual_agent_step(consts, episodes, shadows, i, dist_terms, ref_terms, noi
     error_floor) − effort_weight·a² − chatter_weight·(a − a_prev)² − torque_weight·log10(1 +
     torque_rms / 1 N·m)``; relative to the base, the shadow's error and torque terms over the same
     steps are subtracted from the episode's first (so the base itself earns exactly 0). The
-    observation's "previous action" is ``action`` when the action is held (``filt_coef`` 1), else
+    observation's "previous action" is ``action`` when the action is held (``g.residual.filt_coef`` 1), else
     the applied action at the step's end, ``e.filt / residual_scale``.
 
     Every plain array must be C-contiguous: the control steps read borrowed views of them
@@ -234,7 +235,7 @@ def residual_agent_step(consts, episodes, shadows, i, dist_terms, ref_terms, noi
                 base_u2 = sh_u2 / done
     if base_only:
         shown = 0.0
-    elif g.filt_coef == 1.0:
+    elif g.residual.filt_coef == 1.0:
         shown = action
     else:
         shown = e.filt / g.residual_scale

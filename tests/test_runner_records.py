@@ -26,7 +26,10 @@ def test_fields_are_documented_aligned_float64_or_int64(dtype, table):
     assert dtype.isalignedstruct and dtype.names == tuple(row[0] for row in table)
     for name, _, _, _, meaning in table:
         assert meaning.strip(), name
-        assert dtype[name] in (np.dtype(np.float64), np.dtype(np.int64)), name
+        if dtype[name] == records.RESIDUAL_SETTINGS_DTYPE:  # a nested record: its own fields, the same way
+            test_fields_are_documented_aligned_float64_or_int64(dtype[name], records.RESIDUAL_SETTINGS_FIELDS)
+        else:
+            assert dtype[name] in (np.dtype(np.float64), np.dtype(np.int64)), name
 
 
 def test_metrics_record_is_the_metrics_vector():
@@ -49,11 +52,21 @@ def test_run_settings_fills_every_field_by_name():
     expected = {"kind": KIND_IDS["afcfc"], "u_max": 2.5, "n_steps": 40, "mse_lo": defs.mse_window[0],
                 "mse_hi": defs.mse_window[1], "steady_start": defs.steady_start,
                 "settle_fraction": defs.settle_fraction, "record_every": 3, "record_signals": 1,
-                "res_channel": CHANNEL_K1_SCALE, "res_filt_coef": 0.25, "res_k1": 7.0, "res_k1_limit": 4.0}
-    assert set(expected) == set(RUN_SETTINGS_DTYPE.names)
-    assert {name: r[name].item() for name in expected} == expected
-    assert run_settings("rbcfc", 1.0, 1)[0]["res_channel"] == CHANNEL_NONE
-    assert math.isinf(run_settings("rbcfc", 1.0, 1)[0]["res_k1_limit"])
+                "residual.channel": CHANNEL_K1_SCALE, "residual.filt_coef": 0.25, "residual.k1": 7.0,
+                "residual.k1_limit": 4.0}
+
+    def leaf(name):  # "residual.k1": the nested record's field
+        value = r
+        for part in name.split("."):
+            value = value[part]
+        return value.item()
+
+    leaves = {f"{name}.{sub}" if RUN_SETTINGS_DTYPE[name].names else name
+              for name in RUN_SETTINGS_DTYPE.names for sub in (RUN_SETTINGS_DTYPE[name].names or (None,))}
+    assert set(expected) == leaves
+    assert {name: leaf(name) for name in expected} == expected
+    assert run_settings("rbcfc", 1.0, 1)[0]["residual"]["channel"] == CHANNEL_NONE
+    assert math.isinf(run_settings("rbcfc", 1.0, 1)[0]["residual"]["k1_limit"])
 
 
 @pytest.mark.parametrize("kwargs, match", [({"kind": "pid"}, "kind must be one of"),
