@@ -363,8 +363,8 @@ RESIDUAL_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], 
     ("residual", RESIDUAL_SETTINGS_DTYPE, (), "",
      "the agent's residual: its channel, action filter and k1-scale terms (RESIDUAL_SETTINGS_FIELDS)"),
     ("base_only_residual", RESIDUAL_SETTINGS_DTYPE, (), "",
-     "the settings of no residual (the residual 0 on α1, held), for the base-only runs: a reset's run-up "
-     "and the shadow run of reward_baseline='base'"),
+     "no residual (channel CHANNEL_NONE), for the base-only runs: a reset's run-up and the shadow run of "
+     "reward_baseline='base'"),
     ("residual_scale", np.float64, (), "res", "the residual of the action 1"),
     ("effort_weight", np.float64, (), "1", "weight of the action's square in the reward"),
     ("chatter_weight", np.float64, (), "1", "weight of the square of the action's change"),

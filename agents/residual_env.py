@@ -14,6 +14,7 @@ from gymnasium import spaces
 from fjm_gym.dynamics import time_terms_width
 from fjm_gym.env import FJMEnv, action_to_float
 from fjm_agents.records import RESIDUAL_CONSTANTS_DTYPE, RESIDUAL_EPISODE_DTYPE, copy_records
+from fjm_agents.residual_channels import CHANNEL_NONE
 from fjm_agents.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step
 from fjm_gym.step_kernel import NOISE_BLOCK, observe
 
@@ -281,10 +282,10 @@ class FJMResidualEnv(gym.Env):
         for name, value in (
                 ("c", base_constants), ("kind", KIND_IDS[base]), ("u_max", inner.u_max),
                 ("action_every", self.action_every),
-                # the residual's settings and those of none (the residual 0 on α1, held), each in
-                # RESIDUAL_SETTINGS_DTYPE's order (channel, filt_coef, k1, k1_limit)
+                # the residual's settings and those of none, each in RESIDUAL_SETTINGS_DTYPE's order
+                # (channel, filt_coef, k1, k1_limit)
                 ("residual", (channel, self.action_filter_coef, k1, self.k1_scale_limit)),
-                ("base_only_residual", (CHANNEL_ALPHA1, 1.0, 0.0, math.inf)),
+                ("base_only_residual", (CHANNEL_NONE, 1.0, 0.0, math.inf)),
                 ("residual_scale", self.residual_scale), ("effort_weight", self.effort_weight),
                 ("chatter_weight", self.chatter_weight), ("torque_weight", self.torque_weight),
                 ("error_floor", self.error_floor), ("divergence_reward", self.divergence_reward),

@@ -39,8 +39,8 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
     :param target: the agent's residual (res: the channel's unit), reaching the base through
         the action filter and the channel (:func:`fjm_agents.residual_channels.residual_inputs`).
     :param base_only: no residual at all (a reset's run-up to a snapshot start, the shadow run of
-        ``reward_baseline="base"``): the residual 0 on α1, held (``g.base_only_residual``), and
-        ``e.filt`` left alone.
+        ``reward_baseline="base"``): the residual's settings are ``g.base_only_residual``
+        (``CHANNEL_NONE``: the step adds none) and ``e.filt`` is left alone.
 
     Each step is the one closed-loop step (:func:`fjm_agents.closed_loop_step.closed_loop_step`),
     i.e. exactly ``env.step(base.predict(obs))`` of FJM-v0 (same kernels, same noise row ``k``),
