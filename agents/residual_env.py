@@ -14,6 +14,7 @@ from gymnasium import spaces
 from fjm_gym.dynamics import time_terms_width
 from fjm_gym.env import FJMEnv, action_to_float
 from fjm_agents.records import RESIDUAL_CONSTANTS_DTYPE, RESIDUAL_EPISODE_DTYPE, copy_records
+from fjm_agents.residual_channels import CHANNEL_NONE
 from fjm_agents.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step
 from fjm_gym.step_kernel import NOISE_BLOCK, observe
 
@@ -276,13 +277,16 @@ class FJMResidualEnv(gym.Env):
         # What the compiled agent step reads by name (fjm_agents.records): the constants, and the
         # episode, made again at each reset; the tables beside it are set by reset.
         consts = np.zeros(1, RESIDUAL_CONSTANTS_DTYPE)
+        channel = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]
+        k1 = float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0
         for name, value in (
                 ("c", base_constants), ("kind", KIND_IDS[base]), ("u_max", inner.u_max),
                 ("action_every", self.action_every),
-                ("channel", {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]),
-                ("residual_scale", self.residual_scale), ("filt_coef", self.action_filter_coef),
-                ("k1", float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0),
-                ("k1_limit", self.k1_scale_limit), ("effort_weight", self.effort_weight),
+                # the residual's settings and those of none, each in RESIDUAL_SETTINGS_DTYPE's order
+                # (channel, filt_coef, k1, k1_limit)
+                ("residual", (channel, self.action_filter_coef, k1, self.k1_scale_limit)),
+                ("base_only_residual", (CHANNEL_NONE, 1.0, 0.0, math.inf)),
+                ("residual_scale", self.residual_scale), ("effort_weight", self.effort_weight),
                 ("chatter_weight", self.chatter_weight), ("torque_weight", self.torque_weight),
                 ("error_floor", self.error_floor), ("divergence_reward", self.divergence_reward),
                 ("reward_baseline", int(reward_baseline == "base")), ("max_steps", -1),
