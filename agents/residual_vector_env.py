@@ -85,9 +85,13 @@ def _agent_steps(actions, skip, copies, shadows, consts, dist, ref, noise, share
             a = -1.0
         elif a > 1.0:
             a = 1.0
+        # np.int64(i) and skip[i] (False here), not prange's unsigned index and a literal False: the
+        # call then has FJMResidualEnv's argument types (int64, bool), so residual_agent_step is
+        # compiled once for the single env and both vector kernels, not three times (cold: 177 s of
+        # CPU instead of 523 s)
         _, reward, time, e_rms, e_max, e1, torque, torque_rms, residual, diverged = residual_agent_step(
-            consts, copies, shadows, i, borrow_block(dist, i, r.n_dist), borrow_block(ref, i, r.n_ref),
-            borrow_block(noise, i, noise.shape[1]), shared_b, borrow_row(scratch, i), g.action_every, a, False, obs)
+            consts, copies, shadows, np.int64(i), borrow_block(dist, i, r.n_dist), borrow_block(ref, i, r.n_ref),
+            borrow_block(noise, i, noise.shape[1]), shared_b, borrow_row(scratch, i), g.action_every, a, skip[i], obs)
         rew[i] = reward
         inf = info[i]
         inf.time = time
