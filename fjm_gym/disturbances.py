@@ -42,6 +42,7 @@ __all__ = [
     "is_random_disturbance",
     "evaluate_disturbance",
     "disturbance_time_part",
+    "state_dependent_rows",
     "disturbance_time_sums",
     "disturbance_state_part",
 ]
@@ -276,6 +277,14 @@ def disturbance_time_sums(t, terms):
     return w1, w2
 
 
+def state_dependent_rows(terms: np.ndarray) -> np.ndarray:
+    """The rows of the disturbance table ``terms`` that :func:`disturbance_state_part` reads (the
+    velocity-dependent kinds, after ``KIND_STEP``), in their order: from them alone it gives the
+    same sums, bit for bit, without passing over the time-only rows (FJM-v0's vector env hands
+    its plant step these when the time-only terms come as a precomputed row)."""
+    return terms[terms[:, 1] > KIND_STEP]
+
+
 @njit_inline
 def disturbance_state_part(qd, thd, terms, scale):
     """The terms of ``(w1, w2)`` that depend on the velocities ``q̇`` (w1) and ``θ̇`` (w2)."""
@@ -283,7 +292,7 @@ def disturbance_state_part(qd, thd, terms, scale):
     w2 = 0.0
     for i in range(terms.shape[0]):
         kind = int(terms[i, 1])
-        if kind <= KIND_STEP:
+        if kind <= KIND_STEP:  # time-only (state_dependent_rows leaves these out)
             continue
         channel = terms[i, 0]
         v = qd if channel == 0.0 else thd

@@ -20,7 +20,7 @@ from fjm_gym import EPISODE_STEPS
 from fjm_gym._jit import njit, njit_inline, njit_parallel
 from fjm_gym._views import borrow_block, borrow_row
 from fjm_gym.actuator import reset_actuator
-from fjm_gym.disturbances import KIND_STEP, disturbance_state_part, is_random_disturbance
+from fjm_gym.disturbances import disturbance_state_part, is_random_disturbance, state_dependent_rows
 from fjm_gym.dynamics import (
     P_I, P_J, fill_time_terms, step_time_terms, time_terms_width,
 )
@@ -81,16 +81,6 @@ def _prefetch_row(table, k):
     while line <= last:
         _prefetch(line)
         line += 64
-
-
-def _state_dependent_rows(dist_terms: np.ndarray) -> np.ndarray:
-    """The rows of the disturbance table ``dist_terms`` that
-    :func:`fjm_gym.disturbances.disturbance_state_part` reads (the velocity-dependent kinds, in
-    their order), i.e. all a step of the plant needs when its time-only terms come as a row:
-    the same sums, bit for bit (the other rows add nothing to them), without looping over the
-    time-only rows at every RK4 stage (measured: 3.7 % fewer instructions in the compiled step
-    with the default disturbance, two of four rows; callgrind, 1024 copies, random actions)."""
-    return dist_terms[dist_terms[:, 1] > KIND_STEP]
 
 
 @njit_inline
@@ -190,9 +180,9 @@ def _step_copies(actions, autoreset, copies, consts, dist, dist_state, ref, draw
     :param copies: the copies' records (:data:`fjm_gym.records.VECTOR_COPY`), advanced in place.
     :param consts: one :data:`fjm_gym.records.VECTOR_CONSTANTS` record.
     :param dist, ref: the copies' disturbance and reference tables ``(n, rows, 5)``, ``(n, rows, 4)``.
-    :param dist_state: the copies' velocity-dependent rows of ``dist`` (:func:`_state_dependent_rows`,
-        ``c.n_dist_state`` of them), what the plant's step reads (``dist`` serves the resets and the
-        time-only terms a copy computes itself).
+    :param dist_state: the copies' velocity-dependent rows of ``dist``
+        (:func:`fjm_gym.disturbances.state_dependent_rows`, ``c.n_dist_state`` of them), what the
+        plant's step reads (``dist`` serves the resets and the time-only terms a copy computes itself).
     :param drawn: each copy's uniform numbers for its resets; ``noise`` its noise block.
     :param shared, scratch: the shared time-only terms, one row per step; a row per copy.
     :param obs, rew, info, terminated, truncated: outputs, one entry per copy (``info``:
@@ -553,8 +543,8 @@ class FJMVectorEnv(NativeVectorEnv):
 
     def _set_state_rows(self, copies: Any, dist_terms: np.ndarray) -> None:
         """Give ``copies`` (an index or a slice) the velocity-dependent rows of ``dist_terms``
-        (:func:`_state_dependent_rows`) as their table for the plant's step."""
-        rows = _state_dependent_rows(dist_terms)
+        (:func:`fjm_gym.disturbances.state_dependent_rows`) as their table for the plant's step."""
+        rows = state_dependent_rows(dist_terms)
         self._dist_state[copies, :rows.shape[0]] = rows
         self._copies["n_dist_state"][copies] = rows.shape[0]
 
@@ -685,8 +675,8 @@ class FJMVectorEnv(NativeVectorEnv):
         terminated = np.empty(n, dtype=bool)
         truncated = np.empty(n, dtype=bool)
         bad, n_bad, n_low, ended, noise_used = (_step_parallel if self._parallel else _step_serial)(
-            a, autoreset, self._copies, self._consts, self._dist, self._dist_state, self._ref, self._draws, self._noise, self._shared,
-            self._scratch, obs, rew, info, terminated, truncated)
+            a, autoreset, self._copies, self._consts, self._dist, self._dist_state, self._ref, self._draws, self._noise,
+            self._shared, self._scratch, obs, rew, info, terminated, truncated)
         if bad >= 0:
             raise ValueError(f"actions must be finite, in [-1, 1]; copy {bad} got {a[bad]!r}")
         if n_bad:
