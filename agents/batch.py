@@ -40,9 +40,9 @@ from typing import Any
 import numpy as np
 
 from fjm_agents import POLICIES, make_policy
-from fjm_agents.closed_loop import METRICS, new_scratch, run_closed_loop, run_settings
+from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
-from fjm_agents.records import METRICS_DTYPE, Recording, new_constants, new_signals, new_state
+from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_constants, new_signals
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
@@ -229,10 +229,6 @@ class _NoBase:
     kind: str = "none"
     constants: np.ndarray = field(default_factory=new_constants)
 
-    @staticmethod
-    def new_state(n: int = 1) -> np.ndarray:
-        return new_state(n)
-
 
 def _setup(ep: Episode) -> tuple[FJMEnv, Any]:
     """This thread's FJMEnv for the episode's configuration, and the controller for it (shared
@@ -282,9 +278,10 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
                                      "res_k1": res.k1, "res_k1_limit": res.k1_limit}
     run = run_settings(policy.kind, policy.u_max, n_steps, defs, record_every, **replay)
     recording = Recording(x=rec_x, ref=rec_yd.reshape(m, 1), d=rec_d, u=rec_u, meas=_NO_MEAS, sig=_NO_SIGNALS)
-    done = run_closed_loop(run, policy.new_state(1), policy.constants, ki["plant"], ki["sensor"], ki["act"], c(ki["x"]),
-                           c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise), terms,
-                           _NO_RESIDUAL if res is None else res.target, metrics, new_scratch(ki["substeps"]), recording)
+    loop = new_closed_loop(ki["plant"], ki["act"], ki["x"])
+    done = run_closed_loop(run, loop, policy.constants, ki["sensor"], c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise),
+                           terms, _NO_RESIDUAL if res is None else res.target, metrics, new_work(ki["substeps"]),
+                           recording)
     trajectory = None
     if record_every:
         # rows written: the time points up to step `done`, the torques of the steps before n_steps

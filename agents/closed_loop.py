@@ -22,15 +22,14 @@ from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.policy import ReferencePolicy
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
-from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, Recording, Scratch, new_signals
+from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, Recording, new_closed_loop, new_signals
 from fjm_gym._jit import njit
 from fjm_gym._views import borrow, borrow_matrix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms, time_terms_width
-from fjm_gym.records import MEASUREMENT, TRUE_VALUES
 from fjm_gym.step_kernel import observe, true_disturbances
 
-__all__ = ["run_closed_loop", "run_settings", "new_scratch", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
+__all__ = ["run_closed_loop", "run_settings", "new_work", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
 
 #: Longest episode :func:`simulate` records (10⁷ control steps: 1000 s at 10 kHz, 3.7 GB).
 MAX_STEPS = 10_000_000
@@ -81,26 +80,27 @@ def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefin
     return run
 
 
-def new_scratch(n_sub: int) -> Scratch:
-    """:func:`run_closed_loop`'s ``scratch`` (:class:`fjm_agents.records.Scratch`) for ``n_sub``
-    RK4 sub-steps per control period."""
-    return Scratch(np.zeros(time_terms_width(n_sub)), np.zeros(1, TRUE_VALUES), np.zeros(1, MEASUREMENT))
+def new_work(n_sub: int) -> np.ndarray:
+    """:func:`run_closed_loop`'s ``work`` for ``n_sub`` RK4 sub-steps per control period."""
+    return np.zeros(time_terms_width(n_sub))
 
 
 @njit
-def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noise, terms, res_target, metrics,
-                    scratch, recording):
-    """Run one closed-loop episode of ``run.n_steps`` FJM-v0 steps from the state ``x`` at t = 0.
+def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, res_target, metrics, work, recording):
+    """Run one closed-loop episode of ``run.n_steps`` FJM-v0 steps from the state ``loop.x`` at t = 0.
 
     :param run: an array of one :data:`fjm_agents.records.RUN_SETTINGS_DTYPE` record
         (:func:`run_settings`): the controller's id and ``u_max``, ``n_steps``, the metric
         definitions, what is recorded, the residual replayed.
-    :param s, c: arrays of the controller's one state record (advanced) and its one constants
-        record (:mod:`fjm_agents.records`: ``policy.new_state(1)``, ``policy.constants``).
-    :param plant, sensor, act: the env's records, arrays of length 1 (:data:`fjm_gym.records.PLANT`,
-        :data:`~fjm_gym.records.SENSOR`, :data:`~fjm_gym.records.ACTUATOR`:
-        :meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``act`` is advanced.
-    :param x, dist_terms, ref_terms: the env's (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`); ``x`` is advanced.
+    :param loop: an array of one :data:`fjm_agents.records.CLOSED_LOOP_DTYPE` record
+        (:func:`fjm_agents.records.new_closed_loop`), advanced in place: the controller's state
+        ``s`` at its start, the env's plant and actuator records and the state ``x`` at t = 0
+        (``out``, ``meas``, ``b1``, ``b2`` are computed here); at the end the last finite state.
+    :param c: an array of the controller's one constants record (:data:`fjm_agents.records.CONSTANTS_DTYPE`:
+        ``policy.constants``).
+    :param sensor: the env's measurement model, an array of one :data:`fjm_gym.records.SENSOR`
+        record (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`).
+    :param dist_terms, ref_terms: the env's tables (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`).
     :param noise: standardised noise rows (row ``k`` for the measurement at step ``k``), read
         when ``sensor.noisy``.
     :param terms: the time-only terms of the first ``terms.shape[0]`` steps
@@ -110,7 +110,10 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
         (:func:`fjm_agents.residual_channels.residual_inputs`); else not read.
     :param metrics: output, an array of one :data:`fjm_agents.records.METRICS_DTYPE` record
         (NaN where a window was not reached).
-    :param scratch: :class:`fjm_agents.records.Scratch` (:func:`new_scratch`).
+    :param work: float64, the time-only terms of a step that ``terms`` does not hold
+        (:func:`fjm_gym.dynamics.time_terms_width` ``(n_sub)`` entries: :func:`new_work`); an
+        argument, not a local, so that it outlives the borrowed view the loop takes of it (numba
+        frees a local array after its last use).
     :param recording: :class:`fjm_agents.records.Recording`, written with ``run.record_every`` > 0:
         row j is time ``j·record_every·dt``: ``x`` the true state, ``ref`` the reference (its first
         ``ref.shape[1]`` entries, at most 5), ``d`` the true ``(d1, d2)``, ``u`` the torque the
@@ -129,11 +132,10 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
     rec_every, rec_signals = run.record_every, run.record_signals != 0
     residual = run.residual
     res_channel = residual.channel
-    work, out, meas = scratch
     rec_x, rec_ref, rec_d, rec_u, rec_meas, rec_sig = recording
     # The records (fjm_gym.records, fjm_agents.records) and their nested fields carry no reference count.
-    plant, sensor, act, out, meas = plant[0], sensor[0], act[0], out[0], meas[0]
-    s, c = s[0], c[0]
+    loop, sensor, c = loop[0], sensor[0], c[0]
+    plant, out, meas, s = loop.plant, loop.out, loop.meas, loop.s
     dt = plant.dt
     n_sub = plant.n_sub
     own_terms = borrow(work)  # the time-only terms of a step beyond the shared table
@@ -141,11 +143,11 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
     # same numbers, without counting references in the loop. Needed: with the records in place a
     # 10 s RBCFC episode takes 140 ns per step with them, 206 ns with plain arrays (CPU time,
     # medians of 3 on two cores at load 3.5; `python benchmarks/bench_core.py --quick`, figure 4).
-    x, noise = borrow(x), borrow_matrix(noise)
+    x, noise = borrow(loop.x), borrow_matrix(noise)
     dist_terms, ref_terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms)
     observe(plant, 0.0, x, dist_terms, ref_terms, out)
     oref = out.ref
-    b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, plant.dist_scale)
+    loop.b1, loop.b2 = disturbance_state_part(x[1], x[3], dist_terms, plant.dist_scale)
     n_shared = terms.shape[0]
     band = settle_fraction * abs(x[0] - oref[0])
     t_s = math.nan
@@ -202,9 +204,8 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
         else:
             row = own_terms
             step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
-        diverged, u, applied, b1, b2 = closed_loop_step(
-            kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, k,
-            residual, res_target[k] if res_channel >= 0 else 0.0, applied, dist_terms, row, b1, b2)
+        diverged, u, applied = closed_loop_step(kind, loop, c, u_max, sensor, noise, k, residual,
+                                                res_target[k] if res_channel >= 0 else 0.0, applied, dist_terms, row)
         if record:
             rec_u[r] = math.nan if diverged else u  # a torque not followed by a state is not recorded
             if rec_signals:
@@ -216,7 +217,7 @@ def run_closed_loop(run, s, c, plant, sensor, act, x, dist_terms, ref_terms, noi
             done = k
             break
         if k + 1 == rec_next:  # d1, d2 at the next time point, recorded
-            true_disturbances(plant, row, b1, b2, out)
+            true_disturbances(plant, row, loop.b1, loop.b2, out)
         au = abs(u)
         if au > max_u:
             max_u = au
@@ -292,18 +293,17 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     base.reset(seed=seed, options=options)
     k = base.kernel_inputs()
     noise = np.ascontiguousarray(base.draw_noise(n_steps + 1))
-    s = policy.new_state(1)
+    loop = new_closed_loop(k["plant"], k["act"], k["x"])
     m = n_steps + 1
     recording = Recording(x=np.zeros((m, 4)), ref=np.zeros((m, 5)), d=np.zeros((m, 2)), u=np.zeros(m),
                           meas=np.zeros((m, 4)), sig=new_signals(m))
     c = np.ascontiguousarray
     run = run_settings(policy.kind, policy.u_max, n_steps, record_every=1, record_signals=True)
-    done = run_closed_loop(run, s, policy.constants, k["plant"], k["sensor"], k["act"], k["x"], c(k["dist_terms"]),
-                           c(k["ref_terms"]), noise, _NO_TERMS, _NO_RESIDUAL, np.empty(1, METRICS_DTYPE),
-                           new_scratch(k["substeps"]), recording)
+    done = run_closed_loop(run, loop, policy.constants, k["sensor"], c(k["dist_terms"]), c(k["ref_terms"]), noise,
+                           _NO_TERMS, _NO_RESIDUAL, np.empty(1, METRICS_DTYPE), new_work(k["substeps"]), recording)
     # What diverged: the controller (a non-finite torque, which predict() would raise as
     # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.
-    finite = all(math.isfinite(s[0]["sig"][name]) for name in SIGNALS)
+    finite = all(math.isfinite(loop[0]["s"]["sig"][name]) for name in SIGNALS)
     diverged_in = None if done == n_steps else ("controller" if not finite else "plant")
     m = done + 1
     t = np.arange(m) * k["dt"]

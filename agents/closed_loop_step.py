@@ -4,9 +4,11 @@ Every compiled closed loop is this step in a loop: the episode runner
 (:func:`fjm_agents.closed_loop.run_closed_loop`, behind :func:`~fjm_agents.closed_loop.simulate`
 and :func:`~fjm_agents.batch.run_batch`) and FJMResidual-v0's control steps
 (:func:`fjm_agents.residual_kernel.residual_control_steps`). They differ only in what they do
-around it (record, accumulate metrics, hold an agent's action). The plant side is FJM-v0's own
-(:func:`fjm_gym.step_kernel.plant_period`), so a loop of this step is ``env.step(policy.predict(obs))``
-bit for bit.
+around it (record, accumulate metrics, hold an agent's action). What it advances is one record of
+the closed loop's per-episode state (:data:`fjm_agents.records.CLOSED_LOOP_DTYPE`), which the
+episode runner takes as an array of one and FJMResidual-v0's episode record begins with. The plant
+side is FJM-v0's own (:func:`fjm_gym.step_kernel.plant_period`), so a loop of this step is
+``env.step(policy.predict(obs))`` bit for bit.
 """
 
 from __future__ import annotations
@@ -16,33 +18,44 @@ import math
 from fjm_agents.controller_kernels import RBCFC_ID, controller_act_sin
 from fjm_agents.residual_channels import residual_inputs
 from fjm_gym._jit import njit_inline
+from fjm_gym._views import borrow
 from fjm_gym.step_kernel import measure, plant_period
 
 __all__ = ["closed_loop_step"]
 
 
 @njit_inline
-def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise, i,
-                     residual, res_target, res_applied, dist_terms, row, b1_0, b2_0):
-    """One control step of controller ``kind`` on the FJM plant, from the state ``x``.
+def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_target, res_applied, dist_terms, row):
+    """One control step of controller ``kind`` on the FJM plant, advancing the closed loop ``loop``.
 
-    1. measurement: ``meas`` (:data:`fjm_gym.records.MEASUREMENT`) = the measured state and the
-       reference, from ``out`` (:data:`fjm_gym.records.TRUE_VALUES`, the true values at ``x``)
-       with noise row ``i`` and the sensor's record ``sensor`` (:func:`fjm_gym.step_kernel.measure`);
+    ``loop`` is a :data:`fjm_agents.records.CLOSED_LOOP_DTYPE` record (or a record that begins
+    with its fields: FJMResidual-v0's :data:`~fjm_agents.records.RESIDUAL_EPISODE_DTYPE`), read
+    and advanced in place: the state ``loop.x``, the controller's state ``loop.s``, the actuator
+    ``loop.act``, the true values ``loop.out`` (at ``loop.x`` on entry), the measurement
+    ``loop.meas`` and the state parts ``loop.b1, loop.b2`` of ``(w1, w2)`` at ``loop.x``; the
+    plant ``loop.plant`` is read only.
+
+    1. measurement: ``loop.meas`` = the measured state and the reference, from ``loop.out`` with
+       noise row ``i`` of ``noise`` and the sensor's record ``sensor``
+       (:data:`fjm_gym.records.SENSOR`; :func:`fjm_gym.step_kernel.measure`);
     2. residual (``residual``: a :data:`fjm_agents.records.RESIDUAL_SETTINGS_DTYPE` record;
        with ``residual.channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
        agent's ``res_target`` and the previously applied ``res_applied``);
-    3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; state record ``s``,
-       constants record ``c`` (:mod:`fjm_agents.records`), its torque of action 1 ``u_max``), which
-       records the float32 action ``s.sig.action`` as ``policy.predict`` returns it;
-    4. actuator, plant over ``plant.dt``, divergence (:func:`fjm_gym.step_kernel.plant_period`
-       with the plant's record ``plant``, the actuator's record ``act``, advanced in place, the
-       step's time-only terms ``row`` and the state parts ``b1_0, b2_0`` at ``x``).
+    3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; the state record
+       ``loop.s``, the constants record ``c`` (:mod:`fjm_agents.records`), its torque of action 1
+       ``u_max``), which records the float32 action ``loop.s.sig.action`` as ``policy.predict``
+       returns it;
+    4. actuator, plant over ``loop.plant.dt``, divergence (:func:`fjm_gym.step_kernel.plant_period`
+       with the disturbance table ``dist_terms`` and the step's time-only terms ``row``).
 
-    :returns: ``(diverged, u, applied, b1, b2)``: whether the plant left its bounds (``x``,
-        ``out`` as before the step), the torque the plant received (N·m, the period's mean), the
-        residual action applied now, and the state parts at the new state (the next step's ``b1_0, b2_0``).
+    :returns: ``(diverged, u, applied)``: whether the plant left its bounds (then ``loop.x``,
+        ``loop.out``, ``loop.act`` and ``loop.b1, loop.b2`` are as before the step), the torque
+        the plant received (N·m, the period's mean) and the residual action applied now.
     """
+    plant = loop.plant
+    out = loop.out
+    meas = loop.meas
+    x = borrow(loop.x)  # (a record field too, but a C view of it is faster to index in the RK4 stages)
     exact = measure(sensor, plant.bound, out, noise, i, meas)
     mx = meas.x
     mref = meas.ref
@@ -62,6 +75,10 @@ def closed_loop_step(kind, s, c, u_max, plant, sensor, act, x, out, meas, noise,
     if residual.channel >= 0:
         a1_res, u_res, res_applied = residual_inputs(residual, res_target, res_applied, mx[0] - mref[0])
     # meas.x and meas.ref are views of the record's memory, without reference counting
+    s = loop.s
     controller_act_sin(kind, s, c, mx, sin_m, mref, a1_res, u_res, u_max)
-    diverged, _, u, b1, b2 = plant_period(plant, x, s.sig.action, act, dist_terms, row, sin_q, b1_0, b2_0, out)
-    return diverged, u, res_applied, b1, b2
+    diverged, _, u, b1, b2 = plant_period(plant, x, s.sig.action, loop.act, dist_terms, row, sin_q, loop.b1, loop.b2,
+                                          out)
+    loop.b1 = b1
+    loop.b2 = b2
+    return diverged, u, res_applied

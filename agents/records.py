@@ -247,12 +247,70 @@ RESIDUAL_SETTINGS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], .
 
 RESIDUAL_SETTINGS_DTYPE = _dtype(RESIDUAL_SETTINGS_FIELDS)
 
-# -- the episode runner (fjm_agents.closed_loop.run_closed_loop) --
-# It takes an array of one record of its settings (RUN_SETTINGS_DTYPE), writes the episode's
-# metrics into an array of one METRICS_DTYPE record, records into a Recording of arrays and
-# uses a Scratch of arrays for what one step writes.
+# -- a closed loop's per-episode state (fjm_agents.closed_loop_step.closed_loop_step) --
+# What the one closed-loop step advances, in one record: the episode runner takes an array of one
+# (run_closed_loop's ``loop``); FJMResidual-v0's episode record (RESIDUAL_EPISODE_DTYPE) begins
+# with its fields, at the same offsets, and adds the agent's.
 
-__all__ += ["RUN_SETTINGS_FIELDS", "RUN_SETTINGS_DTYPE", "METRICS_FIELDS", "METRICS_DTYPE", "Recording", "Scratch"]
+__all__ += ["CLOSED_LOOP_FIELDS", "CLOSED_LOOP_DTYPE", "new_closed_loop"]
+
+#: One closed loop's per-episode state, what :func:`fjm_agents.closed_loop_step.closed_loop_step`
+#: reads and advances, ``(name, dtype, shape, unit, meaning)``; the fields of :data:`CLOSED_LOOP_DTYPE`.
+CLOSED_LOOP_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
+    ("s", STATE_DTYPE, (), "",
+     "the controller's state (STATE_DTYPE, the one record of every controller kind), advanced at every control step"),
+    ("plant", PLANT, (), "", "the episode's plant and control period (fjm_gym.records.PLANT), read only"),
+    ("act", ACTUATOR, (), "", "the actuator (fjm_gym.records.ACTUATOR), advanced like the state"),
+    ("out", TRUE_VALUES, (), "", "the true values at x (fjm_gym.records.TRUE_VALUES)"),
+    ("meas", MEASUREMENT, (), "", "the last measurement (fjm_gym.records.MEASUREMENT)"),
+    ("x", np.float64, (4,), "rad, rad/s, rad, rad/s", "the true state [q, q̇, θ, θ̇], advanced in place"),
+    ("b1", np.float64, (), "N·m",
+     "the state part of w1 at x (fjm_gym.disturbances.disturbance_state_part): the next step's first RK4 stage"),
+    ("b2", np.float64, (), "N·m", "the state part of w2 at x"),
+)
+
+CLOSED_LOOP_DTYPE = _dtype(CLOSED_LOOP_FIELDS)
+
+
+def _closed_loop_at_start() -> bytes:
+    loop = np.zeros(1, CLOSED_LOOP_DTYPE)
+    loop["s"] = new_state(1)
+    return loop.tobytes()
+
+
+# new_closed_loop writes its parts as bytes into a copy of this: numpy allocates a record array of
+# a nested dtype slowly and copies nested records field by field (as copy_records); 4 µs instead of 16
+_CLOSED_LOOP_AT_START = _closed_loop_at_start()
+_CLOSED_LOOP_PARTS = tuple((name, CLOSED_LOOP_DTYPE.fields[name][1], CLOSED_LOOP_DTYPE[name])
+                           for name in ("plant", "act", "x"))
+
+
+def new_closed_loop(plant: np.ndarray, act: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """An array of one :data:`CLOSED_LOOP_DTYPE` record at the start of an episode: the
+    controller's state at its initial values (:func:`new_state`), the plant's and the actuator's
+    records (``plant``, ``act``: arrays of one :data:`fjm_gym.records.PLANT`,
+    :data:`~fjm_gym.records.ACTUATOR` record, as :meth:`fjm_gym.env.FJMEnv.kernel_inputs` returns
+    them) and the state ``x`` (4 float64); ``out``, ``meas``, ``b1``, ``b2`` are zero until the
+    runner computes them at ``x``.
+
+    :raises ValueError: a part of another dtype or size.
+    """
+    raw = bytearray(_CLOSED_LOOP_AT_START)
+    for (name, start, dtype), part in zip(_CLOSED_LOOP_PARTS, (plant, act, x)):
+        part = np.asarray(part)
+        if part.dtype != dtype.base or part.nbytes != dtype.itemsize:
+            raise ValueError(f"{name} must be an array of {dtype} ({dtype.itemsize} bytes), got {part.dtype}, "
+                             f"{part.nbytes} bytes")
+        raw[start:start + part.nbytes] = np.ascontiguousarray(part).tobytes()
+    return np.frombuffer(raw, CLOSED_LOOP_DTYPE)
+
+
+# -- the episode runner (fjm_agents.closed_loop.run_closed_loop) --
+# It takes an array of one record of its settings (RUN_SETTINGS_DTYPE) and one of the closed
+# loop's state (CLOSED_LOOP_DTYPE), writes the episode's metrics into an array of one
+# METRICS_DTYPE record and records into a Recording of arrays.
+
+__all__ += ["RUN_SETTINGS_FIELDS", "RUN_SETTINGS_DTYPE", "METRICS_FIELDS", "METRICS_DTYPE", "Recording"]
 
 #: One episode's settings, ``(name, dtype, shape, unit, meaning)``: the controller, the length,
 #: the metric definitions (:class:`fjm_agents.metrics.MetricDefinitions`), what is recorded and
@@ -316,22 +374,6 @@ class Recording(NamedTuple):
     sig: np.ndarray
 
 
-class Scratch(NamedTuple):
-    """What one step of the episode runner writes and the next reads. Arguments, not locals,
-    so that they outlive the borrowed view and the records the runner's loop takes of them
-    (numba frees a local array after its last use).
-
-    :ivar work: float64, the time-only terms of a step that no shared table holds
-        (:func:`fjm_gym.dynamics.time_terms_width` ``(n_sub)`` entries).
-    :ivar out: an array of one :data:`fjm_gym.records.TRUE_VALUES` record (the true values at the state).
-    :ivar meas: an array of one :data:`fjm_gym.records.MEASUREMENT` record (the last measurement).
-    """
-
-    work: np.ndarray
-    out: np.ndarray
-    meas: np.ndarray
-
-
 # -- FJMResidual-v0 (fjm_agents.residual_env, fjm_agents.residual_vector_env) --
 # Its compiled agent step (fjm_agents.residual_kernel.residual_agent_step) takes an array of one
 # record of the env's constants (RESIDUAL_CONSTANTS_DTYPE) and an array of episode records
@@ -386,12 +428,9 @@ RESIDUAL_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], 
 #: meaning)``). The parts whose length varies (the disturbance and reference tables, the noise
 #: ring, the time-terms rows) stay float64 arrays beside it.
 RESIDUAL_EPISODE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("s", STATE_DTYPE, (), "", "the base controller's state (STATE_DTYPE), advanced at every control step"),
-    ("plant", PLANT, (), "", "the episode's plant (fjm_gym.records.PLANT), read only"),
-    ("act", ACTUATOR, (), "", "the actuator (fjm_gym.records.ACTUATOR), advanced like the state"),
-    ("out", TRUE_VALUES, (), "", "the true values at x (fjm_gym.records.TRUE_VALUES)"),
-    ("meas", MEASUREMENT, (), "", "the last measurement (fjm_gym.records.MEASUREMENT)"),
-    ("x", np.float64, (4,), "rad, rad/s, rad, rad/s", "the true state [q, q̇, θ, θ̇]"),
+    # first the closed loop's state (s, plant, act, out, meas, x, b1, b2), at CLOSED_LOOP_DTYPE's offsets:
+    # the episode record is a closed-loop record that the one closed-loop step advances
+    *CLOSED_LOOP_FIELDS,
     ("k", np.int64, (), "", "control step index of x (time k·dt)"),
     ("elapsed", np.int64, (), "", "the vector env's agent steps since the reset, as gymnasium.wrappers.TimeLimit counts them"),
     ("n_dist", np.int64, (), "", "rows of the episode's disturbance table"),

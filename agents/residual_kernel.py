@@ -25,9 +25,10 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
         (the base controller ``g.c``, ``g.kind``, the sensor ``g.sensor``, the residual's settings
         ``g.residual`` and those of none, ``g.base_only_residual``).
     :param e: the episode, a :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` record, advanced
-        in place: the state ``e.x``, the base's state ``e.s``, the actuator ``e.act``, the true
-        values ``e.out`` (at step ``e.k`` on entry), the last measurement ``e.meas`` and the
-        applied residual ``e.filt`` (not ``e.k``: the caller adds the steps done).
+        in place: its closed loop's fields (:data:`fjm_agents.records.CLOSED_LOOP_DTYPE`'s: the
+        state ``e.x``, the base's state ``e.s``, the actuator ``e.act``, the true values ``e.out``
+        at step ``e.k`` on entry, the last measurement ``e.meas``, the state parts ``e.b1, e.b2``)
+        and the applied residual ``e.filt`` (not ``e.k``: the caller adds the steps done).
     :param dist_terms, ref_terms: the episode's disturbance and reference tables.
     :param noise: a ring buffer: step ``k`` reads row ``k % len(noise)``, which must hold row
         ``k`` of the env's noise stream (the caller keeps the table bounded that way).
@@ -56,14 +57,14 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
     else:
         residual, applied = g.residual, e.filt
     plant = e.plant
-    x = borrow(e.x)  # (a record field too, but a C view of it is faster to index in the RK4 stages)
+    x = e.x
     sum_e2 = 0.0
     max_e = 0.0
     sum_u2 = 0.0
     n_shared = terms.shape[0]
     n_noise = noise.shape[0]
     k0 = e.k
-    b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, plant.dist_scale)
+    e.b1, e.b2 = disturbance_state_part(x[1], x[3], dist_terms, plant.dist_scale)
     done = n
     diverged = False
     for j in range(n):
@@ -73,9 +74,9 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
         else:
             row = scratch
             step_time_terms(k, plant.dt, plant.n_sub, dist_terms, ref_terms, row)
-        diverged, u, applied, b1, b2 = closed_loop_step(
-            g.kind, e.s, g.c, g.u_max, plant, g.sensor, e.act, x, e.out, e.meas, noise, k % n_noise,
-            residual, target, applied, dist_terms, row, b1, b2)
+        # the episode record begins with CLOSED_LOOP_DTYPE's fields: the step advances them in place
+        diverged, u, applied = closed_loop_step(g.kind, e, g.c, g.u_max, g.sensor, noise, k % n_noise, residual, target,
+                                                applied, dist_terms, row)
         if diverged:
             done = j
             break

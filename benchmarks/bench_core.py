@@ -37,8 +37,8 @@ import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import RBCFC
 from fjm_agents import batch
 from fjm_agents.batch import Episode, default_workers, episode_grid, run_batch
-from fjm_agents.closed_loop import new_scratch, run_closed_loop, run_settings
-from fjm_agents.records import METRICS_DTYPE, Recording, new_signals
+from fjm_agents.closed_loop import new_work, run_closed_loop, run_settings
+from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_signals
 from fjm_gym.dynamics import derivative, fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
 from fjm_gym.references import evaluate_reference
@@ -117,8 +117,8 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
     settings = run_settings("rbcfc", policy.u_max, n)
 
     def run():
-        kernel(settings, policy.new_state(1), policy.constants, k["plant"], k["sensor"], k["act"].copy(), k["x"].copy(),
-               k["dist_terms"], k["ref_terms"], none2, table, none1, metrics, new_scratch(k["substeps"]), no_recording)
+        kernel(settings, new_closed_loop(k["plant"], k["act"], k["x"]), policy.constants, k["sensor"], k["dist_terms"],
+               k["ref_terms"], none2, table, none1, metrics, new_work(k["substeps"]), no_recording)
 
     run()
     return run
@@ -260,8 +260,8 @@ def bench_views(args: Args) -> None:
 
     source = textwrap.dedent(inspect.getsource(closed_loop.run_closed_loop.py_func)).replace("@njit\n", "")
     plain = "\n".join(line for line in source.splitlines()
-                      if not line.lstrip().startswith(("x, noise =", "dist_terms, ref_terms =")))
-    for borrowed, array in (("borrow(work)", "work"),
+                      if not line.lstrip().startswith("dist_terms, ref_terms ="))
+    for borrowed, array in (("borrow(work)", "work"), ("borrow(loop.x)", "loop.x"), ("borrow_matrix(noise)", "noise"),
                             ("borrow_row(terms, k)", "terms[k]")):
         plain = plain.replace(borrowed, array)
     assert "borrow(" not in plain and "borrow_" not in plain, "bench_views: the runner changed; update the replacements"

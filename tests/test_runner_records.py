@@ -1,5 +1,5 @@
-"""The episode runner's named inputs (fjm_agents.records: RUN_SETTINGS_DTYPE, METRICS_DTYPE,
-Recording, Scratch) and a direct call of fjm_agents.closed_loop.run_closed_loop."""
+"""The episode runner's named inputs (fjm_agents.records: RUN_SETTINGS_DTYPE, CLOSED_LOOP_DTYPE,
+METRICS_DTYPE, Recording) and a direct call of fjm_agents.closed_loop.run_closed_loop."""
 
 from __future__ import annotations
 
@@ -13,10 +13,10 @@ import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import RBCFC
 from fjm_agents import records
 from fjm_agents.batch import Episode, run_batch
-from fjm_agents.closed_loop import METRICS, new_scratch, run_closed_loop, run_settings, simulate
+from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings, simulate
 from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.metrics import PAPER_DEFINITIONS
-from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, Recording, new_signals
+from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, Recording, new_closed_loop, new_signals
 from fjm_agents.residual_channels import CHANNEL_K1_SCALE, CHANNEL_NONE
 
 
@@ -98,9 +98,9 @@ def test_a_direct_call_records_every_nth_step_of_simulate_with_the_signals_and_r
     metrics = np.empty(1, METRICS_DTYPE)
     c = np.ascontiguousarray
     done = run_closed_loop(run_settings("rbcfc", policy.u_max, n, record_every=every, record_signals=True),
-                           policy.new_state(1), policy.constants, k["plant"], k["sensor"], k["act"], c(k["x"]),
+                           new_closed_loop(k["plant"], k["act"], k["x"]), policy.constants, k["sensor"],
                            c(k["dist_terms"]), c(k["ref_terms"]), c(base.draw_noise(n + 1)), np.zeros((0, 1)),
-                           np.zeros(1), metrics, new_scratch(k["substeps"]), recording)
+                           np.zeros(1), metrics, new_work(k["substeps"]), recording)
     assert done == n
     points, steps = np.arange(0, n + 1, every), np.arange(0, n, every)
     np.testing.assert_array_equal(recording.x, full.x[points])
@@ -114,3 +114,68 @@ def test_a_direct_call_records_every_nth_step_of_simulate_with_the_signals_and_r
     batch = run_batch([Episode("rbcfc", 0)], n_steps=n, workers=1)
     for name in METRICS:
         np.testing.assert_array_equal(metrics[0][name], batch.metrics[name][0], err_msg=name)
+
+
+def test_closed_loop_record_is_documented_and_begins_fjmresidual_v0s_episode_record():
+    """Every field of the closed loop's record documented with its unit column; FJMResidual-v0's
+    episode record begins with the same fields at the same offsets (the one closed-loop step
+    reads either)."""
+    from fjm_agents.records import CLOSED_LOOP_DTYPE, CLOSED_LOOP_FIELDS, RESIDUAL_EPISODE_DTYPE
+
+    assert CLOSED_LOOP_DTYPE.isalignedstruct and CLOSED_LOOP_DTYPE.names == tuple(row[0] for row in CLOSED_LOOP_FIELDS)
+    assert all(meaning.strip() for *_, meaning in CLOSED_LOOP_FIELDS)
+    assert CLOSED_LOOP_DTYPE["s"] == records.STATE_DTYPE  # the one state record of every controller kind
+    assert RESIDUAL_EPISODE_DTYPE.names[:len(CLOSED_LOOP_DTYPE.names)] == CLOSED_LOOP_DTYPE.names
+    for name in CLOSED_LOOP_DTYPE.names:
+        assert RESIDUAL_EPISODE_DTYPE.fields[name] == CLOSED_LOOP_DTYPE.fields[name], name
+
+
+def test_the_runner_and_fjmresidual_v0_fill_the_same_closed_loop_record():
+    """What the kernels read and advance is the closed loop's record: from the same reset
+    (paper-noise, seed 5), 600 control steps of the RBCFC through the episode runner and 60 agent
+    steps of FJMResidual-v0 at zero action leave the same bytes in every field of the record
+    (the controller's state and signals, the plant, the actuator, the true values, the last
+    measurement, the state and its state parts), and the state parts are those at the state."""
+    from fjm_agents.records import CLOSED_LOOP_DTYPE
+    from fjm_agents.residual_env import FJMResidualEnv
+    from fjm_gym.disturbances import disturbance_state_part
+
+    n = 600
+    residual = FJMResidualEnv(scenario="paper-noise", residual="torque")
+    residual.reset(seed=5)
+    for _ in range(n // residual.action_every):
+        residual.step(np.zeros(1, np.float32))
+    env = gym.make("FJM-v0", scenario="paper-noise")
+    policy = RBCFC(env)
+    base = env.unwrapped
+    base.reset(seed=5)
+    k = base.kernel_inputs()
+    loop = new_closed_loop(k["plant"], k["act"], k["x"])
+    none2, none1 = np.zeros((1, 4)), np.zeros(1)
+    c = np.ascontiguousarray
+    done = run_closed_loop(run_settings("rbcfc", policy.u_max, n), loop, policy.constants, k["sensor"],
+                           c(k["dist_terms"]), c(k["ref_terms"]), c(base.draw_noise(n + 1)), np.zeros((0, 1)), none1,
+                           np.empty(1, METRICS_DTYPE), new_work(k["substeps"]),
+                           Recording(x=none2, ref=none2, d=none2, u=none1, meas=none2, sig=new_signals(1)))
+    assert done == n
+    episode = residual._ep
+    for name in CLOSED_LOOP_DTYPE.names:
+        assert episode[name].tobytes() == loop[name].tobytes(), name
+    x = loop["x"][0]
+    assert not np.array_equal(x, k["x"]) and loop["s"]["fresh"][0] == 0  # advanced
+    b1, b2 = disturbance_state_part(x[1], x[3], c(k["dist_terms"]), k["dist_scale"])
+    assert (loop["b1"][0], loop["b2"][0]) == (b1, b2) and (b1, b2) != (0.0, 0.0)
+
+
+@pytest.mark.parametrize("part, bad", [("plant", lambda k: k["act"]), ("act", lambda k: k["plant"]),
+                                       ("x", lambda k: k["x"][:3])])
+def test_new_closed_loop_refuses_a_part_of_another_dtype_or_size(part, bad):
+    base = gym.make("FJM-v0").unwrapped
+    base.reset(seed=0)
+    k = base.kernel_inputs()
+    parts = {"plant": k["plant"], "act": k["act"], "x": k["x"]}
+    loop = new_closed_loop(**parts)
+    assert loop[0]["plant"].tobytes() == k["plant"].tobytes() and loop[0]["act"].tobytes() == k["act"].tobytes()
+    assert np.array_equal(loop[0]["x"], k["x"]) and loop[0]["s"].tobytes() == records.new_state(1).tobytes()
+    with pytest.raises(ValueError, match=f"{part} must be an array of"):
+        new_closed_loop(**{**parts, part: bad(k)})
