@@ -142,8 +142,10 @@ def plant_period(plant, x, a, act, dist_terms, row, sin_q0, b1_0, b2_0, out):
     for m in range(4):
         ox[m] = x[m]
     ref = out.ref
-    for m in range(5):
-        ref[m] = row[j + 2 + m]
+    # read before written: ``row`` and ``out`` may be one array for all LLVM knows, so a copy
+    # value by value (read, write, read, ...) compiles to more instructions
+    r0, r1, r2, r3, r4 = row[j + 2], row[j + 3], row[j + 4], row[j + 5], row[j + 6]
+    ref[0], ref[1], ref[2], ref[3], ref[4] = r0, r1, r2, r3, r4
     b1, b2 = disturbance_state_part(x[1], x[3], dist_terms, dist_scale)
     out.e1 = x[0] - ref[0]
     return False, a, u, b1, b2

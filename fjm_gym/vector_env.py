@@ -86,15 +86,25 @@ def _prefetch_row(table, k):
 @njit_inline
 def _write_info(inf, out, time, torque, diverged):
     """A copy's info record ``inf`` from its true values ``out`` (a :data:`fjm_gym.records.TRUE_VALUES`
-    record) at ``time``."""
+    record) at ``time``.
+
+    Everything is read before anything is written: ``inf`` and ``out`` lie in different arrays,
+    which LLVM cannot prove apart, so value by value (read, write, read, ...) each read must wait
+    for the write before it; read first, the copy compiles to fewer instructions (with the same
+    change in :func:`fjm_gym.step_kernel.plant_period`: 12.5 fewer per copy-step, callgrind).
+    """
+    x0, x1, x2, x3 = out.x[0], out.x[1], out.x[2], out.x[3]
+    r = out.ref
+    r0, r1, r2, r3, r4 = r[0], r[1], r[2], r[3], r[4]
+    d1, d2 = out.d1, out.d2
     inf.time = time
-    for m in range(4):
-        inf.state[m] = out.x[m]
-    for m in range(5):
-        inf.reference[m] = out.ref[m]
+    state = inf.state
+    state[0], state[1], state[2], state[3] = x0, x1, x2, x3
+    ref = inf.reference
+    ref[0], ref[1], ref[2], ref[3], ref[4] = r0, r1, r2, r3, r4
     inf.torque = torque
-    inf.d1 = out.d1
-    inf.d2 = out.d2
+    inf.d1 = d1
+    inf.d2 = d2
     inf.diverged = diverged
 
 
