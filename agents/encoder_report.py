@@ -11,7 +11,9 @@ and writes into ``--out``:
   (:data:`fjm_agents.heldout.HELDOUT_CASES`); (b) a sweep over the encoder resolution and the
   angle noise on the paper scenario; (c) the training-distribution grid the observers' default
   options were chosen on (:data:`fjm_agents.observers.DEFAULT_BANDWIDTH`,
-  :data:`~fjm_agents.observers.DEFAULT_INTENSITY`); and the issue's goals, met or not.
+  :data:`~fjm_agents.observers.DEFAULT_INTENSITY`); (d) how much of table (a)'s Kalman rows is
+  the gain's last digits: the same episode with the link filter's intensity changed by
+  k·10⁻¹² of itself (:data:`SENSITIVITY_STEPS`); and the issue's goals, met or not.
 * ``results.csv``: every episode's row (configuration, controller options, metrics).
 
 Metrics (:data:`fjm_agents.closed_loop.METRICS`): RMS e1 after 2.4 s (the end of the paper's MSE
@@ -29,7 +31,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["VARIANTS", "encoder_config", "comparison_episodes", "sweep_episodes", "tuning_episodes", "main"]
+__all__ = ["VARIANTS", "encoder_config", "comparison_episodes", "sweep_episodes", "tuning_episodes",
+           "sensitivity_episodes", "main"]
 
 #: Controller variants of table (a): label -> (RBCFC keywords, encoder bits (link, motor) or None).
 VARIANTS: dict[str, tuple[dict[str, Any], tuple[int, int] | None]] = {
@@ -45,6 +48,11 @@ SWEEP_NOISE = (0.0, 1e-5, 1e-4)
 #: Grid (c), on the training distribution: the link observer's option (the motor's at its default).
 TUNING_GRID = {"eso": (300.0, 320.0, 350.0, 380.0, 600.0), "kalman": (10.0, 12.0, 15.0, 20.0, 30.0)}
 TUNING_SEEDS = (1, 2, 3, 4)
+#: Table (d): the link Kalman filter's intensity times 1 + k·1e-12 for k in 1..SENSITIVITY_STEPS (a
+#: change of its gain in the 12th digit, far below what the design is known to: the closed loop on
+#: quantised angles settles into one of many limit cycles, chosen by such digits).
+SENSITIVITY_STEPS = 16
+SENSITIVITY_STEP = 1e-12
 #: The issue's goals on the paper scenario with the paper's gains: bits -> (RMS e1, steady max,
 #: RMS torque) limits (rad, rad, N·m); None: not a goal.
 GOALS = {(17, 13): (1.3e-4, 3e-4, 2.0), (14, 11): (4e-4, None, 5.0)}
@@ -110,6 +118,19 @@ def tuning_episodes() -> list:
     return episodes
 
 
+def sensitivity_episodes() -> list:
+    """Table (d): the Kalman rows of table (a) on the paper scenario with the link filter's
+    intensity changed by ``k·SENSITIVITY_STEP`` of itself, ``k = 1 … SENSITIVITY_STEPS``."""
+    from fjm_agents.batch import Episode
+    from fjm_agents.observers import DEFAULT_INTENSITY
+
+    return [Episode(controller="rbcfc", seed=0, scenario="paper", config=encoder_config(bits),
+                    controller_kwargs={"observer": "kalman", "observer_intensity": (
+                        DEFAULT_INTENSITY[0] * (1.0 + k * SENSITIVITY_STEP), DEFAULT_INTENSITY[1])},
+                    labels={"table": "d", "bits": f"{bits[0]}/{bits[1]}", "step": k})
+            for bits in ((17, 13), (14, 11)) for k in range(1, SENSITIVITY_STEPS + 1)]
+
+
 def _rms(values: Sequence[float]) -> float:
     return float(np.sqrt(np.mean(np.square(values))))
 
@@ -156,6 +177,20 @@ def _table_c(rows: list[dict[str, Any]]) -> list[str]:
     return out
 
 
+def _table_d(rows: list[dict[str, Any]]) -> list[str]:
+    out = ["| bits (link/motor) | episodes | RMS e1 after 2.4 s (rad): min, median, max "
+           "| max abs e1 from 5 s (rad): min, median, max | RMS torque after 2.4 s (N·m): min, median, max "
+           "| RMS torque ≤ goal |", "|---|---|---|---|---|---|"]
+    for bits in dict.fromkeys(r["bits"] for r in rows):
+        sel = [r for r in rows if r["bits"] == bits]
+        cells = [", ".join(_fmt(float(v)) for v in np.percentile([r[key] for r in sel], (0, 50, 100)))
+                 for key in ("rms_after", "steady_max", "rms_u_after")]
+        u_lim = GOALS[tuple(map(int, bits.split("/")))][2]
+        met = sum(not r["diverged"] and r["rms_u_after"] <= u_lim for r in sel)
+        out.append(f"| {bits} | {len(sel)} | " + " | ".join(cells) + f" | {met} of {len(sel)} (≤ {u_lim:g} N·m) |")
+    return out
+
+
 def _goal_lines(rows: list[dict[str, Any]]) -> list[str]:
     out = []
     for name, goals in (("goal", GOALS), ("stretch goal", STRETCH)):
@@ -192,7 +227,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from fjm_agents.batch import run_batch
     from fjm_agents.observers import DEFAULT_BANDWIDTH, DEFAULT_INTENSITY
 
-    episodes = comparison_episodes() + sweep_episodes() + ([] if args.skip_tuning else tuning_episodes())
+    episodes = (comparison_episodes() + sweep_episodes() + ([] if args.skip_tuning else tuning_episodes())
+                + sensitivity_episodes())
     result = run_batch(episodes, 100_000, workers=args.workers)
     rows = result.rows()
     for row, ep in zip(rows, result.episodes):
@@ -200,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     _write_csv(rows, out / "results.csv")
-    by = {t: [r for r in rows if r["table"] == t] for t in "abc"}
+    by = {t: [r for r in rows if r["table"] == t] for t in "abcd"}
     cmd = "python -m fjm_agents.encoder_report --out " + args.out + (" --skip-tuning" if args.skip_tuning else "")
     lines = [
         "# Encoders and observers: results", "",
@@ -216,6 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if by["c"]:
         lines += ["## (c) The link observer's option on the training distribution (17/13 bits, seeds "
                   f"{', '.join(map(str, TUNING_SEEDS))})", "", *_table_c(by["c"]), ""]
+    lines += ["## (d) The Kalman rows' last digits: the link filter's intensity times 1 + k·"
+              f"{SENSITIVITY_STEP:g}, k = 1 … {SENSITIVITY_STEPS} (paper scenario)", "", *_table_d(by["d"]), ""]
     (out / "tables.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0

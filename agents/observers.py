@@ -25,9 +25,9 @@ the estimate is predicted over the period with the torque actually applied (read
   ``−ω_o`` (bandwidth parametrisation), by Ackermann's formula.
 * **Kalman** (:func:`kalman_design`): the steady-state gain of the same model with a random walk
   on ``d`` of intensity ``q_d`` (``E[(d(t+τ) − d(t))²] = q_d τ``; its discrete covariance ``Q``
-  by Van Loan's method) and measurement variance ``R = Δ²/12 + σ²`` (quantisation step ``Δ``,
-  Gaussian noise ``σ``), from the discrete algebraic Riccati equation
-  (:func:`scipy.linalg.solve_discrete_are`).
+  by Van Loan's integral, in closed form) and measurement variance ``R = Δ²/12 + σ²`` (quantisation step ``Δ``,
+  Gaussian noise ``σ``), from the discrete algebraic Riccati equation, solved by iterating the
+  filter's own covariance recursion to its fixed point (:func:`kalman_design` says why).
 
 The angles in ``f`` are the observers' own corrected estimates at the step (``model_input=
 "estimated"``, default: filtered values; with raw readings a 13-bit motor encoder's count,
@@ -49,15 +49,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
+from scipy.linalg import expm
 
-from fjm_gym._jit import njit_inline
+from fjm_gym._jit import njit, njit_inline
 
 __all__ = [
     "OBSERVERS", "MODEL_INPUTS", "DEFAULT_BANDWIDTH", "DEFAULT_INTENSITY", "observer_constants",
     "env_measurement_variance", "KalmanDesign", "chain_matrices", "eso_gain", "random_walk_covariance",
     "kalman_design", "error_matrix", "fjm_observer_constants", "chain_correct", "chain_predict",
-    "fjm_observer_correct", "fjm_observer_predict", "OBS_STATE_SIZE", "OBS_C_SIZE",
+    "fjm_observer_correct", "fjm_observer_predict", "OBS_STATE_SIZE", "OBS_C_SIZE", "RICCATI_MAX_STEPS",
 ]
 
 #: Names of the observers (``RBCFC(observer=...)``).
@@ -139,24 +139,21 @@ def eso_gain(dt: float, bandwidth: float) -> np.ndarray:
 
 def random_walk_covariance(dt: float, intensity: float) -> np.ndarray:
     """Discrete process-noise covariance ``Q = ∫₀^dt e^{Aτ} G q_d Gᵀ e^{Aᵀτ} dτ`` of a random walk
-    on ``d`` (``G = e3``) by Van Loan's method.
+    on ``d`` (``G = e3``): for this chain ``e^{Aτ} G = [τ²/2, τ, 1]``, so (what Van Loan's method
+    gives, in closed form)
+
+    ``Q = q_d [[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]]``.
+
+    Written out rather than by ``expm``: a matrix exponential's last bits depend on the BLAS
+    kernels of the machine, and the Kalman filter's closed loop on quantised angles turns such
+    differences into different results (:func:`kalman_design`).
 
     :param dt: control period (s), > 0.
     :param intensity: ``q_d`` ((unit of d)²/s), >= 0.
     """
-    dt = _positive("dt", dt)
+    t = _positive("dt", dt)
     q = _nonnegative("intensity", intensity)
-    a = _chain_a()
-    gqg = np.zeros((3, 3))
-    gqg[2, 2] = q
-    m = np.zeros((6, 6))
-    m[:3, :3] = -a
-    m[:3, 3:] = gqg
-    m[3:, 3:] = a.T
-    e = expm(m * dt)
-    phi = e[3:, 3:].T
-    cov = phi @ e[:3, 3:]
-    return 0.5 * (cov + cov.T)
+    return q * np.array([[t**5 / 20, t**4 / 8, t**3 / 6], [t**4 / 8, t**3 / 3, t**2 / 2], [t**3 / 6, t**2 / 2, t]])
 
 
 @dataclass(frozen=True)
@@ -177,21 +174,81 @@ class KalmanDesign:
     measurement: float
 
 
+#: At most this many steps of the covariance recursion in :func:`kalman_design` (about 0.5 s).
+RICCATI_MAX_STEPS = 10_000_000
+
+
+@njit
+def _riccati_fixed_point(phi, q, r, max_steps, prior):
+    """Iterate the filter's covariance recursion ``P⁻ ← Φ (P⁻ − P⁻Cᵀ C P⁻ / (C P⁻ Cᵀ + R)) Φᵀ + Q``
+    (``C = e1``) from ``P⁻ = Q`` until no entry changes by more than 2⁻⁵⁰ of itself in a step;
+    writes the last ``P⁻`` into ``prior`` and returns the number of steps taken (−1: not within
+    ``max_steps``). A step's change is the Riccati equation's residual, so it is then at rounding
+    level; the distance to the exact solution is about that divided by ``1 − ρ²`` (``ρ`` the
+    spectral radius of ``Φ (I − L C)``; about 1e-12 for the encoder designs, which settle in a few
+    thousand steps). Plain scalar arithmetic in a fixed order (no BLAS, no fused multiply-add), so
+    every IEEE-754 machine takes the same steps to the same bits."""
+    for i in range(3):
+        for j in range(3):
+            prior[i, j] = q[i, j]
+    post = np.empty((3, 3))
+    half = np.empty((3, 3))
+    for step in range(1, max_steps + 1):
+        s = prior[0, 0] + r
+        for i in range(3):
+            for j in range(3):
+                post[i, j] = prior[i, j] - prior[i, 0] * prior[0, j] / s
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += phi[i, k] * post[k, j]
+                half[i, j] = acc
+        settled = True
+        for i in range(3):
+            for j in range(i, 3):
+                acc = 0.0
+                for k in range(3):
+                    acc += half[i, k] * phi[j, k]
+                value = acc + q[i, j]
+                if abs(value - prior[i, j]) > abs(value) * 2.0**-50:
+                    settled = False
+                prior[i, j] = value
+                prior[j, i] = value  # the recursion keeps P⁻ symmetric: the upper triangle, mirrored
+        if settled:
+            return step
+    return -1
+
+
 def kalman_design(dt: float, intensity: float, measurement_variance: float) -> KalmanDesign:
     """The steady-state Kalman filter of ``[angle, rate, d]`` with a random walk on ``d``.
+
+    ``P⁻`` solves the discrete algebraic Riccati equation; it is found by running the filter's own
+    covariance recursion from ``P⁻ = Q`` until it stops changing (``_riccati_fixed_point``).
+    Not by :func:`scipy.linalg.solve_discrete_are`: with a 10 kHz period and encoder-sized ``R``
+    the equation is badly scaled (``Q``'s entries span 5·10⁻²²·q_d to 10⁻⁴·q_d), and that solver's
+    answer then depends on the machine's BLAS kernels in the 8th digit (2.3e-8 of the gain between
+    OpenBLAS's Haswell and Sandybridge kernels on one machine), which the closed loop on quantised
+    angles turns into RMS torques up to tens of per cent apart. The recursion's fixed point is the
+    same to the bit on every machine and satisfies the equation to rounding.
 
     :param dt: control period (s), > 0.
     :param intensity: random-walk intensity ``q_d`` of ``d`` ((rad/s²)²/s), > 0.
     :param measurement_variance: ``R`` (rad²), > 0 (``Δ²/12 + σ²``,
         :func:`fjm_gym.sensors.measurement_variance`).
+    :raises ValueError: a bad argument, or a filter so slow that the recursion has not settled
+        within :data:`RICCATI_MAX_STEPS` steps.
     """
     q = random_walk_covariance(dt, _positive("intensity", intensity))
     r = _positive("measurement_variance", measurement_variance)
     phi, _ = chain_matrices(dt)
-    prior = solve_discrete_are(phi.T, _C.T, q, np.array([[r]]))
-    prior = 0.5 * (prior + prior.T)
-    gain = prior @ _C[0] / (prior[0, 0] + r)
-    posterior = (np.eye(3) - np.outer(gain, _C[0])) @ prior
+    prior = np.empty((3, 3))
+    if _riccati_fixed_point(phi, q, r, RICCATI_MAX_STEPS, prior) < 0:
+        raise ValueError(f"the Kalman filter's covariance did not settle within {RICCATI_MAX_STEPS} steps "
+                         f"(intensity={intensity!r}, measurement_variance={measurement_variance!r}, dt={dt!r}): "
+                         "raise the intensity or the period")
+    gain = prior[:, 0] / (prior[0, 0] + r)
+    posterior = prior - np.outer(gain, prior[0])  # (I − L C) P⁻, entry by entry
     return KalmanDesign(gain=gain, prior=prior, posterior=0.5 * (posterior + posterior.T), process=q, measurement=r)
 
 
