@@ -8,7 +8,7 @@ FJM-v0's vector env at 1024 copies with ``parallel=False`` (one core) and ``para
 diverge and reset: the compiled resets are included, about 6 episode ends per vector step); and
 zero actions with the copies at random step indices in [0, 90 000) (as after long episodes that
 ended at different times: each copy then reads another row of the shared time-only terms). Then
-FJMResidual-v0's native vector env at 64 copies (zero residual). 300 (200) vector steps per
+FJMResidual-v0's native vector env at 64 copies (zero residual), on one core and on all cores. 300 (200) vector steps per
 measurement, the median of 3 in each run.
 
 Each checkout runs in a subprocess of its own (``--base``: ``PYTHONPATH`` set to that folder only,
@@ -32,7 +32,7 @@ from pathlib import Path
 COPIES = 1024
 CASES = [f"FJM-v0 {COPIES} copies, parallel={parallel!s:5}, {actions} actions"
          for parallel in (False, True) for actions in ("zero", "random", "zero (spread k)")]
-RESIDUAL = "FJMResidual-v0 64 copies, zero residual"
+RESIDUAL_CASES = [f"FJMResidual-v0 64 copies, parallel={parallel!s:5}, zero residual" for parallel in (False, True)]
 
 
 def _rate(envs, actions, repeats: int = 3) -> float:
@@ -77,11 +77,12 @@ def worker() -> None:
                 _spread_steps(envs, rng)
             label = f"FJM-v0 {COPIES} copies, parallel={parallel!s:5}, {name} actions"
             print(json.dumps({"label": label, "rate": _rate(envs, actions)}), flush=True)
-    envs = gym.make_vec("FJMResidual-v0", num_envs=64, vectorization_mode="vector_entry_point")
-    envs.reset(seed=0)
     residual = np.zeros((200, 64, 1), np.float32)
-    _rate(envs, residual[:20], repeats=1)
-    print(json.dumps({"label": RESIDUAL, "rate": _rate(envs, residual)}), flush=True)
+    for parallel, label in zip((False, True), RESIDUAL_CASES):
+        envs = gym.make_vec("FJMResidual-v0", num_envs=64, vectorization_mode="vector_entry_point", parallel=parallel)
+        envs.reset(seed=0)
+        _rate(envs, residual[:20], repeats=1)
+        print(json.dumps({"label": label, "rate": _rate(envs, residual)}), flush=True)
 
 
 def run_side(root: Path | None) -> dict[str, float]:
@@ -116,8 +117,8 @@ def main() -> None:
     print(f"load average after:  {os.getloadavg()}  ({time.perf_counter() - start:.0f} s)")
     print(f"wall clock, medians of {args.repeats} alternating runs (each the median of 3 measurements)")
     print(f"{'case':60s}" + "".join(f" | {side[:24]:>24s}" for side in sides))
-    for label in (*CASES, RESIDUAL):
-        unit, scale = ("k agent steps/s", 1e3) if label == RESIDUAL else ("M steps/s", 1e6)
+    for label in (*CASES, *RESIDUAL_CASES):
+        unit, scale = ("k agent steps/s", 1e3) if label in RESIDUAL_CASES else ("M steps/s", 1e6)
         line = f"{label:60s}"
         for side in sides:
             rates = [r[label] for r in runs[side] if label in r]
