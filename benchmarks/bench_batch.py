@@ -6,7 +6,16 @@ a revision of the core must keep (one core, wall clock).
 
 For RBCFC, CBC and AFCFC: the median over ``--repeats`` calls of ``run_batch`` of four 10 s
 paper-scenario episodes (seeds 0–3, ``workers=1``, metrics only), after an uncounted warm call;
-then one recorded 10 s RBCFC episode (``record_every=1``). It uses only ``run_batch`` and
+then one 10 s RBCFC episode with metrics only and the same episode recorded (``record_every=1``),
+with the minor page faults per recorded call: its 8 MB of trajectory arrays come from the operating
+system afresh at every call when glibc's allocator has returned them (each first write to a page
+faults), and their cost is machine time, not the runner's. To time the runner without them, keep the
+allocator from returning memory::
+
+    GLIBC_TUNABLES=glibc.malloc.mmap_threshold=268435456:glibc.malloc.trim_threshold=1073741824 \
+        python benchmarks/side_by_side.py --base 86513e8 --bench bench_batch --rounds 9 --cpu 1
+
+It uses only ``run_batch`` and
 ``Episode``, which every revision since the first has, so ``side_by_side.py`` runs this file of
 this checkout on both sides (``--cpu 1`` pins both to one core, away from other work).
 """
@@ -14,6 +23,7 @@ this checkout on both sides (``--cpu 1`` pins both to one core, away from other 
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import time
 
@@ -48,9 +58,15 @@ def main() -> None:
         seconds = median_seconds(lambda: run_batch(episodes, n_steps=N_STEPS, workers=1), args.repeats)
         print(f"{controller} one core: {4 * N_STEPS / seconds / 1e6:.3f} M steps/s (4 episodes of 10 s, median of "
               f"{args.repeats})")
-    recorded = [Episode("rbcfc", 0)]
-    seconds = median_seconds(lambda: run_batch(recorded, n_steps=N_STEPS, record_every=1, workers=1), args.repeats)
-    print(f"one recorded 10 s RBCFC episode (ms, lower is better): {seconds * 1e3:.2f} ms (median of {args.repeats})")
+    episode = [Episode("rbcfc", 0)]
+    seconds = median_seconds(lambda: run_batch(episode, n_steps=N_STEPS, workers=1), args.repeats)
+    print(f"one 10 s RBCFC episode, metrics only (ms, lower is better): {seconds * 1e3:.2f} ms (median of "
+          f"{args.repeats})")
+    faults_before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    seconds = median_seconds(lambda: run_batch(episode, n_steps=N_STEPS, record_every=1, workers=1), args.repeats)
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults_before) / (args.repeats + 1)
+    print(f"one recorded 10 s RBCFC episode (ms, lower is better): {seconds * 1e3:.2f} ms (median of {args.repeats}; "
+          f"{faults:.0f} page faults per call)")
 
 
 if __name__ == "__main__":
