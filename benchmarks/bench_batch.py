@@ -9,8 +9,8 @@ paper-scenario episodes (seeds 0–3, ``workers=1``, metrics only), after an unc
 then one 10 s RBCFC episode with metrics only and the same episode recorded (``record_every=1``),
 with the minor page faults per recorded call: its 8 MB of trajectory arrays come from the operating
 system afresh at every call when glibc's allocator has returned them (each first write to a page
-faults), and their cost is machine time, not the runner's. To time the runner without them, keep the
-allocator from returning memory::
+faults), and what they cost depends on the allocator's state more than on the runner's code. To
+time the runner without them, keep the allocator from returning memory::
 
     GLIBC_TUNABLES=glibc.malloc.mmap_threshold=268435456:glibc.malloc.trim_threshold=1073741824 \
         python benchmarks/side_by_side.py --base 86513e8 --bench bench_batch --rounds 9 --cpu 1
