@@ -140,7 +140,8 @@ class BatchResult:
         (``diverged`` bool, ``steps`` int; the others float, NaN where a window was not reached).
     :param trajectories: per episode, when ``record_every`` > 0: ``t`` (s), ``x`` ``(m, 4)``,
         ``y_d``, ``d`` ``(m, 2)`` (true d1, d2) at every ``record_every``-th step, and ``u``, the
-        torque applied from that time on (NaN at the end). Rows after a divergence are NaN.
+        torque applied from that time on (NaN at the end). Rows after a divergence are NaN. An
+        episode's arrays are views of one block (each keeps all of it alive; copy one to keep it alone).
     :param wall_time: seconds.
     """
 
@@ -268,7 +269,13 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     m = n_steps // record_every + 1 if record_every else 1
     # Left empty: the runner writes every row up to the end or the divergence, the rest is set to NaN
     # after it (one pass over the memory fewer). y_d alone (as a one-column rec_ref): 4 fewer MB per 10 s episode.
-    rec_x, rec_yd, rec_d, rec_u = np.empty((m, 4)), np.empty(m), np.empty((m, 2)), np.empty(m)
+    # One block for the five arrays: glibc's trim threshold follows the largest block freed, so a
+    # freed block of this size stays in its heap for the next call, where the separate arrays
+    # together exceeded it, went back to the system and were faulted in afresh at most calls (1 600-1 900
+    # page faults, 2-3 ms, per 10 s episode recorded at 10 kHz; 0-250 with the block: bench_batch.py).
+    block = np.empty(9 * m)
+    rec_x, rec_yd = block[:4 * m].reshape(m, 4), block[4 * m:5 * m]
+    rec_d, rec_u, rec_t = block[5 * m:7 * m].reshape(m, 2), block[7 * m:8 * m], block[8 * m:]
     metrics = np.empty(1, METRICS_DTYPE)
     c = np.ascontiguousarray
     res = ep.residual
@@ -287,8 +294,9 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
         # rows written: the time points up to step `done`, the torques of the steps before n_steps
         for rec, last in ((rec_x, done), (rec_yd, done), (rec_d, done), (rec_u, min(done, n_steps - 1))):
             rec[last // record_every + 1:] = np.nan
-        trajectory = {"t": (np.arange(m) * record_every) * ki["dt"], "x": rec_x, "y_d": rec_yd, "d": rec_d,
-                      "u": rec_u}
+        # (j·record_every)·dt as before, into the block
+        t = np.multiply(np.arange(0, m * record_every, record_every), ki["dt"], out=rec_t)
+        trajectory = {"t": t, "x": rec_x, "y_d": rec_yd, "d": rec_d, "u": rec_u}
     return metrics, trajectory
 
 

@@ -23,11 +23,11 @@ from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.policy import ReferencePolicy
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
 from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, Recording, new_closed_loop, new_signals
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit, njit_inline
 from fjm_gym._views import borrow, borrow_matrix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms, time_terms_width
-from fjm_gym.step_kernel import observe, true_disturbances
+from fjm_gym.step_kernel import disturbance_numerators, divide_disturbance_numerators, observe
 
 __all__ = ["run_closed_loop", "run_settings", "new_work", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
 
@@ -85,6 +85,15 @@ def new_work(n_sub: int) -> np.ndarray:
     return np.zeros(time_terms_width(n_sub))
 
 
+@njit_inline
+def _record_time_point(rec_x, ref_rec, r, x, ref, n_ref):
+    """Row ``r`` of the recording's time points: the state ``x`` and the reference's first ``n_ref`` entries."""
+    for i in range(4):
+        rec_x[r, i] = x[i]
+    for i in range(n_ref):
+        ref_rec[r, i] = ref[i]
+
+
 @njit
 def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, res_target, metrics, work, recording):
     """Run one closed-loop episode of ``run.n_steps`` FJM-v0 steps from the state ``loop.x`` at t = 0.
@@ -96,6 +105,10 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
         (:func:`fjm_agents.records.new_closed_loop`), advanced in place: the controller's state
         ``s`` at its start, the env's plant and actuator records and the state ``x`` at t = 0
         (``out``, ``meas``, ``b1``, ``b2`` are computed here); at the end the last finite state.
+        The controller's plotted signals ``loop.s.sig`` are written at every step only with
+        ``run.record_signals``; without, only at the last step (``n_steps − 1``): the RBCFC's
+        steps are about 5 % fewer instructions without them (its action and torques are written
+        at every step), and an episode that diverges before its last step leaves them as they were.
     :param c: an array of the controller's one constants record (:data:`fjm_agents.records.CONSTANTS_DTYPE`:
         ``policy.constants``).
     :param sensor: the env's measurement model, an array of one :data:`fjm_gym.records.SENSOR`
@@ -164,10 +177,17 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
     u_after_n = 0
     done = n_steps
     applied = 0.0
-    # The step recorded next and its row: a counter, not k % rec_every (an integer division per step).
+    # The step whose torque is recorded next and its row: a counter, not k % rec_every (an integer
+    # division per step). The time point after a step is recorded right after it, with the state
+    # parts the step returned (row j holds time j·rec_every·dt); time 0 before the loop.
     rec_next = 0 if rec_every > 0 else -1
     r = -1
+    last = n_steps - 1  # the step whose signals the record keeps when they are not recorded
     n_ref = min(rec_ref.shape[1], 5)
+    if rec_every > 0:
+        _record_time_point(rec_x, rec_ref, 0, x, oref, n_ref)
+        rec_d[0, 0] = out.d1
+        rec_d[0, 1] = out.d2
     for k in range(n_steps + 1):
         # -- the metrics at t_k (e1 exactly as the env's observe computes it)
         t = k * dt
@@ -186,16 +206,6 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
                 steady_max = ae1
             steady_sum += e1 * e1
             steady_n += 1
-        record = k == rec_next
-        if record:
-            r += 1
-            rec_next += rec_every
-            for i in range(4):
-                rec_x[r, i] = x[i]
-            for i in range(n_ref):
-                rec_ref[r, i] = oref[i]
-            rec_d[r, 0] = out.d1
-            rec_d[r, 1] = out.d2
         if k == n_steps:
             break
         # -- the step
@@ -204,9 +214,13 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
         else:
             row = own_terms
             step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
+        record = k == rec_next
         diverged, u, applied = closed_loop_step(kind, loop, c, u_max, sensor, noise, k, residual,
-                                                res_target[k] if res_channel >= 0 else 0.0, applied, dist_terms, row)
+                                                res_target[k] if res_channel >= 0 else 0.0, applied, dist_terms, row,
+                                                rec_signals or k == last)
         if record:
+            r += 1
+            rec_next += rec_every
             rec_u[r] = math.nan if diverged else u  # a torque not followed by a state is not recorded
             if rec_signals:
                 mx = meas.x
@@ -216,8 +230,11 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
         if diverged:  # the last finite state stays (as env.step)
             done = k
             break
-        if k + 1 == rec_next:  # d1, d2 at the next time point, recorded
-            true_disturbances(plant, row, loop.b1, loop.b2, out)
+        if k + 1 == rec_next:  # the time point t_{k+1}, recorded in row r + 1
+            _record_time_point(rec_x, rec_ref, r + 1, x, oref, n_ref)
+            w1, w2 = disturbance_numerators(plant, row, loop.b1, loop.b2)
+            rec_d[r + 1, 0] = w1
+            rec_d[r + 1, 1] = w2
         au = abs(u)
         if au > max_u:
             max_u = au
@@ -226,6 +243,14 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
             u_after_n += 1
         elif au > max_u_transient:
             max_u_transient = au
+    if rec_every > 0:
+        # d = w / inertia at the time points after 0, divided here in one pass over the recording:
+        # the divisions of true_disturbances, the same numbers, but out of the loop, where they
+        # made a 10 s episode recorded at 10 kHz 0.4 ms slower (0.84 -> 0.42 ms for the recording
+        # in one run of a throwaway timing of run_batch, no page faults; bench_batch.py in
+        # docs/core.md for the side by side)
+        n_points = done // rec_every + 1
+        divide_disturbance_numerators(plant, rec_d.reshape(-1)[2:2 * n_points])
     m = metrics[0]
     m.t_s = t_s
     m.mse = mse_sum / mse_n if mse_n > 0 else math.nan

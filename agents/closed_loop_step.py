@@ -25,7 +25,8 @@ __all__ = ["closed_loop_step"]
 
 
 @njit_inline
-def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_target, res_applied, dist_terms, row):
+def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_target, res_applied, dist_terms, row,
+                     signals):
     """One control step of controller ``kind`` on the FJM plant, advancing the closed loop ``loop``.
 
     ``loop`` is a :data:`fjm_agents.records.CLOSED_LOOP_DTYPE` record (or a record that begins
@@ -76,7 +77,7 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
         a1_res, u_res, res_applied = residual_inputs(residual, res_target, res_applied, mx[0] - mref[0])
     # meas.x and meas.ref are views of the record's memory, without reference counting
     s = loop.s
-    controller_act_sin(kind, s, c, mx, sin_m, mref, a1_res, u_res, u_max)
+    controller_act_sin(kind, s, c, mx, sin_m, mref, a1_res, u_res, u_max, signals)
     diverged, _, u, b1, b2 = plant_period(plant, x, s.sig.action, loop.act, dist_terms, row, sin_q, loop.b1, loop.b2,
                                           out)
     loop.b1 = b1

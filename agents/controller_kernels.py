@@ -31,10 +31,11 @@ def controller_act(kind, s, c, x, r, alpha1_residual, torque_residual, u_max):
 
 
 @njit_inline
-def controller_act_sin(kind, s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max):
+def controller_act_sin(kind, s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals):
     """:func:`controller_act` with ``sin x[0]`` given (used by the RBCFC; the others compute
     what they need themselves). Same result as :func:`controller_act` when ``sin_x1`` is
-    ``math.sin(x[0])``."""
+    ``math.sin(x[0])``; with ``signals`` False the RBCFC leaves its plotted signals unwritten
+    (:func:`fjm_agents.rbcfc.rbcfc_act_sin`; the other controllers write theirs always)."""
     if kind == RBCFC_ID:
-        return rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max)
+        return rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals)
     return controller_act(kind, s, c, x, r, alpha1_residual, torque_residual, u_max)

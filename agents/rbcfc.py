@@ -118,17 +118,17 @@ def advance_filters_and_compensation(s, scf, comp, a1, a2, a3):
 
 
 @njit_inline
-def advance_limited_filters_and_compensation(s, k, q, torque_residual):
+def advance_limited_filters_and_compensation(s, k, q, torque_residual, a1, a2, a3):
     """The saturation-aware counterpart of :func:`advance_filters_and_compensation` (``k`` the
     RBCFC's constants record): the command filters with magnitude and rate limits
     (:mod:`fjm_agents.limited_command_filter`; filter 2's window is ``q ± deflection_limit``), the
     compensation system (16) driven by the filtered minus unfiltered virtual controls ``z_i − α_i``
-    and, on ``ξ̇4``, the anti-windup term ``(u − u_c)/J`` of the applied minus the commanded
-    torque (read from the signals)."""
+    (``a1, a2, a3``: the α_i of this step) and, on ``ξ̇4``, the anti-windup term ``(u − u_c)/J`` of
+    the applied minus the commanded torque (read from the signals, which :func:`apply_torque`
+    always writes)."""
     m = k.lcf
     sig = s.sig
     z = s.z
-    a1, a2, a3 = sig.alpha1, sig.alpha2, sig.alpha3
     speed = k.link_speed_limit
     deflection = k.deflection_limit
     motor_speed = k.motor_speed_limit
@@ -145,14 +145,14 @@ def advance_limited_filters_and_compensation(s, k, q, torque_residual):
 
 
 @njit_inline
-def advance(s, k, q, torque_residual):
-    """Advance the filters and the compensation over the period: the paper's or the
-    saturation-aware ones (``k`` the RBCFC's constants record)."""
+def advance(s, k, q, torque_residual, a1, a2, a3):
+    """Advance the filters and the compensation over the period with this step's virtual
+    controls ``a1, a2, a3``: the paper's or the saturation-aware ones (``k`` the RBCFC's
+    constants record)."""
     if k.aware:
-        advance_limited_filters_and_compensation(s, k, q, torque_residual)
+        advance_limited_filters_and_compensation(s, k, q, torque_residual, a1, a2, a3)
     else:
-        sig = s.sig
-        advance_filters_and_compensation(s, k.scf, k.comp, sig.alpha1, sig.alpha2, sig.alpha3)
+        advance_filters_and_compensation(s, k.scf, k.comp, a1, a2, a3)
 
 
 @njit
@@ -162,53 +162,62 @@ def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     with ``x`` and the applied torque held. ``s`` is the controller's state record
     (:data:`fjm_agents.records.STATE_DTYPE`), ``c`` its constants record (``c.rbcfc``). Returns the
     applied torque (N·m)."""
-    return rbcfc_act_sin(s, c, x, math.sin(x[0]), r, alpha1_residual, torque_residual, u_max)
+    return rbcfc_act_sin(s, c, x, math.sin(x[0]), r, alpha1_residual, torque_residual, u_max, True)
 
 
 @njit_inline
-def rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max):
+def rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals):
     """:func:`rbcfc_act` with ``sin x[0]`` given: a noise-free closed loop shares it with the
-    plant's first RK4 stage, which needs the same value."""
+    plant's first RK4 stage, which needs the same value.
+
+    :param signals: whether to write the plotted signals (d̂_i, α_i, z_i, z_id, e_i, v_i, ξ_i,
+        the observer's estimates) into ``s.sig``; the action and the torques are written always.
+        False only where nobody reads them: the episode runner's steps that it does not record
+        (writing them is about 5 % of a step's instructions).
+    """
     k = c.rbcfc
     fresh = s.fresh == 1
     s.fresh = 0
     if k.observer:
-        return _rbcfc_output_feedback(s, k, x, fresh, r, alpha1_residual, torque_residual, u_max)
+        return _rbcfc_output_feedback(s, k, x, fresh, r, alpha1_residual, torque_residual, u_max, signals)
     d1h = reso_estimate(s.p1, k.beta1, x[1])
     d2h = reso_estimate(s.p2, k.beta2, x[3])
-    u = rbcfc_laws(s, k, x[0], x[1], x[2], x[3], sin_x1, d1h, d2h, fresh, r, alpha1_residual, torque_residual,
-                   u_max)
+    u, a1, a2, a3 = rbcfc_laws(s, k, x[0], x[1], x[2], x[3], sin_x1, d1h, d2h, fresh, r, alpha1_residual,
+                               torque_residual, u_max, signals)
     # Model-assisted RESOs (8)-(9): known parts x3 + g1(x) and u/J + g2(x), nominal model.
     g1 = -x[2] - k.k_over_i * (x[0] - x[2]) - k.mgl_over_i * sin_x1
     g2 = k.k_over_j * (x[0] - x[2])
     s.p1 = reso_step(s.p1, k.beta1, k.reso_decay1, x[1], x[2] + g1)
     s.p2 = reso_step(s.p2, k.beta2, k.reso_decay2, x[3], u / k.J + g2)
-    advance(s, k, x[0], torque_residual)
+    advance(s, k, x[0], torque_residual, a1, a2, a3)
     return u
 
 
 @njit_inline
-def _rbcfc_output_feedback(s, k, y, fresh, r, alpha1_residual, torque_residual, u_max):
+def _rbcfc_output_feedback(s, k, y, fresh, r, alpha1_residual, torque_residual, u_max, signals):
     """:func:`rbcfc_act_sin` with an observer: correct it with the encoder angles ``y[0]``, ``y[2]``
     (``y[1]``, ``y[3]`` are not read), run the laws (38) on its estimates, then predict it over
     the period with the applied torque (reading note 16)."""
     z = s.obs
     oc = k.obs
     fjm_observer_correct(z, oc, fresh, y[0], y[2])
-    sig = s.sig
-    sig.x1_hat, sig.x2_hat, sig.x3_hat, sig.x4_hat = z[0], z[1], z[3], z[4]
-    u = rbcfc_laws(s, k, z[0], z[1], z[3], z[4], math.sin(z[0]), z[2], z[5], fresh, r, alpha1_residual,
-                   torque_residual, u_max)
+    q_hat = z[0]
+    if signals:
+        sig = s.sig
+        sig.x1_hat, sig.x2_hat, sig.x3_hat, sig.x4_hat = q_hat, z[1], z[3], z[4]
+    u, a1, a2, a3 = rbcfc_laws(s, k, q_hat, z[1], z[3], z[4], math.sin(q_hat), z[2], z[5], fresh, r, alpha1_residual,
+                               torque_residual, u_max, signals)
     fjm_observer_predict(z, oc, u, y[0], y[2])
-    advance(s, k, sig.x1_hat, torque_residual)
+    advance(s, k, q_hat, torque_residual, a1, a2, a3)
     return u
 
 
 @njit_inline
-def rbcfc_laws(s, k, x1, x2, x3, x4, sin_x1, d1h, d2h, fresh, r, alpha1_residual, torque_residual, u_max):
+def rbcfc_laws(s, k, x1, x2, x3, x4, sin_x1, d1h, d2h, fresh, r, alpha1_residual, torque_residual, u_max, signals):
     """The laws (38) from the state ``[x1, x2, x3, x4]`` (measured or estimated) and the
-    disturbance estimates (``k`` the RBCFC's constants record); applies the torque and records
-    the signals. Returns the applied torque (N·m)."""
+    disturbance estimates (``k`` the RBCFC's constants record); applies the torque and, with
+    ``signals``, records the signals. Returns the applied torque (N·m) and the virtual controls
+    ``α1, α2, α3`` that drive the filters and the compensation."""
     lemma1 = k.lemma1 == 1
     K, I, J = k.K, k.I, k.J
     mgl = k.mgl
@@ -234,14 +243,15 @@ def rbcfc_laws(s, k, x1, x2, x3, x4, sin_x1, d1h, d2h, fresh, r, alpha1_residual
     u_cmd = -k.k4 * e4 - K * (x1 - x3) + J * z3d - v3 - J * d2h
     u = apply_torque(s, u_cmd, torque_residual, u_max)
 
-    sig = s.sig
-    sig.d1_hat, sig.d2_hat = d1h, d2h
-    sig.alpha1, sig.alpha2, sig.alpha3 = a1, a2, a3
-    sig.z1, sig.z1d, sig.z2, sig.z2d, sig.z3, sig.z3d = z1, z1d, z2, z2d, z3, z3d
-    sig.e1, sig.e2, sig.e3, sig.e4 = e1, e2, e3, e4
-    sig.v1, sig.v2, sig.v3, sig.v4 = v1, v2, v3, v4
-    sig.xi1, sig.xi2, sig.xi3, sig.xi4 = xi1, xi2, xi3, xi4
-    return u
+    if signals:
+        sig = s.sig
+        sig.d1_hat, sig.d2_hat = d1h, d2h
+        sig.alpha1, sig.alpha2, sig.alpha3 = a1, a2, a3
+        sig.z1, sig.z1d, sig.z2, sig.z2d, sig.z3, sig.z3d = z1, z1d, z2, z2d, z3, z3d
+        sig.e1, sig.e2, sig.e3, sig.e4 = e1, e2, e3, e4
+        sig.v1, sig.v2, sig.v3, sig.v4 = v1, v2, v3, v4
+        sig.xi1, sig.xi2, sig.xi3, sig.xi4 = xi1, xi2, xi3, xi4
+    return u, a1, a2, a3
 
 
 @njit

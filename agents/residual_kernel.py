@@ -76,7 +76,7 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
             step_time_terms(k, plant.dt, plant.n_sub, dist_terms, ref_terms, row)
         # the episode record begins with CLOSED_LOOP_DTYPE's fields: the step advances them in place
         diverged, u, applied = closed_loop_step(g.kind, e, g.c, g.u_max, g.sensor, noise, k % n_noise, residual, target,
-                                                applied, dist_terms, row)
+                                                applied, dist_terms, row, True)
         if diverged:
             done = j
             break

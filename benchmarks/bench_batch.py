@@ -7,10 +7,11 @@ a revision of the core must keep (one core, wall clock).
 For RBCFC, CBC and AFCFC: the median over ``--repeats`` calls of ``run_batch`` of four 10 s
 paper-scenario episodes (seeds 0–3, ``workers=1``, metrics only), after an uncounted warm call;
 then one 10 s RBCFC episode with metrics only and the same episode recorded (``record_every=1``),
-with the minor page faults per recorded call: its 8 MB of trajectory arrays come from the operating
-system afresh at every call when glibc's allocator has returned them (each first write to a page
-faults), and what they cost depends on the allocator's state more than on the runner's code. To
-time the runner without them, keep the allocator from returning memory::
+with the minor page faults per recorded call: its 7-8 MB of trajectory arrays come from the
+operating system afresh at every call when glibc's allocator has returned them (each first write to
+a page faults). Since ``run_batch`` allocates them as one block, glibc keeps it for the next call
+(0-250 faults per call here); revisions before that (86513e8) allocated four arrays and paid about
+1 600-1 900. To time the runners without them on both sides, keep the allocator from returning memory::
 
     GLIBC_TUNABLES=glibc.malloc.mmap_threshold=268435456:glibc.malloc.trim_threshold=1073741824 \
         python benchmarks/side_by_side.py --base 86513e8 --bench bench_batch --rounds 9 --cpu 1

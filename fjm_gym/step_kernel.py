@@ -22,7 +22,7 @@ import numpy as np
 from fjm_gym._jit import njit, njit_inline
 from fjm_gym.actuator import actuate
 from fjm_gym.disturbances import disturbance_state_part
-from fjm_gym.dynamics import lumped_disturbances, lumped_from_parts, plant_step_from_terms, step_time_terms
+from fjm_gym.dynamics import P_I, lumped_disturbances, lumped_from_parts, plant_step_from_terms, step_time_terms
 from fjm_gym.records import EPISODE
 from fjm_gym.references import evaluate_reference
 from fjm_gym.sensors import measure_state, observation_of
@@ -158,6 +158,27 @@ def true_disturbances(plant, row, b1, b2, out):
     j = 6 * plant.n_sub
     dist_scale = plant.dist_scale
     out.d1, out.d2 = lumped_from_parts(row[j] * dist_scale, row[j + 1] * dist_scale, b1, b2, plant.p, plant.w2_in)
+
+
+@njit_inline
+def disturbance_numerators(plant, row, b1, b2):
+    """The numerators ``(w1, w2)`` of :func:`true_disturbances`' ``d1 = w1/I``, ``d2 = w2/w2_inertia``,
+    the same operations; :func:`divide_disturbance_numerators` divides them (a recorder of
+    many time points divides in one pass, off the step's critical path)."""
+    j = 6 * plant.n_sub
+    dist_scale = plant.dist_scale
+    return row[j] * dist_scale + b1, row[j + 1] * dist_scale + b2
+
+
+@njit_inline
+def divide_disturbance_numerators(plant, w):
+    """``w`` (float64, pairs ``w1, w2`` of :func:`disturbance_numerators`) into ``d1, d2`` in place,
+    as :func:`fjm_gym.dynamics.lumped_from_parts` divides."""
+    inertia_1 = plant.p[P_I]
+    inertia_2 = plant.w2_in
+    for j in range(w.shape[0] // 2):
+        w[2 * j] = w[2 * j] / inertia_1
+        w[2 * j + 1] = w[2 * j + 1] / inertia_2
 
 
 @njit_inline

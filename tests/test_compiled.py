@@ -50,6 +50,10 @@ CASES = [
     Episode("rbcfc", 2, "paper", config={"d2_reading": "physical"}),
     # a lighter true load than the nominal model: the RBCFC leaves the state bounds at step 242
     Episode("rbcfc", 0, "paper", config={"params": {"M": 0.125, "I": 0.025}, "nominal_params": {}}),
+    # the runner leaves the RBCFC's plotted signals unwritten: what the saturation-aware filters and
+    # an observer's RBCFC read of this step's α_i, torques and estimates must not come from them
+    Episode("rbcfc", 1, "saturation", controller_kwargs={"saturation": "aware"}),
+    Episode("rbcfc", 4, "hardware", controller_kwargs={"observer": "kalman", "saturation": "aware"}),
 ]
 
 

@@ -116,6 +116,36 @@ def test_a_direct_call_records_every_nth_step_of_simulate_with_the_signals_and_r
         np.testing.assert_array_equal(metrics[0][name], batch.metrics[name][0], err_msg=name)
 
 
+@pytest.mark.parametrize("scenario, kwargs", [("paper-noise", {}), ("saturation", {"saturation": "aware"}),
+                                              ("hardware", {"observer": "eso"})])
+def test_without_recorded_signals_the_runner_leaves_the_last_steps_signals_and_the_same_state(scenario, kwargs):
+    """Not recording the signals, the runner writes the RBCFC's plotted signals at the last step
+    only: the whole record at the end (controller state, signals, plant) is the same bytes as
+    with every step's signals recorded, and the recorded last row is those signals."""
+    n = 700
+    env = gym.make("FJM-v0", scenario=scenario)
+    policy = RBCFC(env, **kwargs)
+    base = env.unwrapped
+    loops = []
+    for signals in (False, True):
+        base.reset(seed=2)
+        k = base.kernel_inputs()
+        loop = new_closed_loop(k["plant"], k["act"], k["x"])
+        recording = Recording(x=np.zeros((n + 1, 4)), ref=np.zeros((n + 1, 5)), d=np.zeros((n + 1, 2)),
+                              u=np.zeros(n + 1), meas=np.zeros((n + 1, 4)), sig=new_signals(n + 1))
+        c = np.ascontiguousarray
+        done = run_closed_loop(run_settings("rbcfc", policy.u_max, n, record_every=1, record_signals=signals), loop,
+                               policy.constants, k["sensor"], c(k["dist_terms"]), c(k["ref_terms"]),
+                               c(base.draw_noise(n + 1)), np.zeros((0, 1)), np.zeros(1), np.empty(1, METRICS_DTYPE),
+                               new_work(k["substeps"]), recording)
+        assert done == n
+        loops.append((loop, recording))
+    (quiet, _), (loud, recorded) = loops
+    assert quiet.tobytes() == loud.tobytes()
+    assert quiet[0]["s"]["sig"].tobytes() == recorded.sig[n - 1].tobytes()
+    assert recorded.sig["e1"][n - 1] != 0.0 and recorded.sig["d1_hat"][n - 1] != 0.0  # written, not left at zero
+
+
 def test_closed_loop_record_is_documented_and_begins_fjmresidual_v0s_episode_record():
     """Every field of the closed loop's record documented with its unit column; FJMResidual-v0's
     episode record begins with the same fields at the same offsets (the one closed-loop step
