@@ -22,14 +22,15 @@ import numpy as np
 from fjm_gym._jit import njit, njit_inline
 from fjm_gym.actuator import actuate
 from fjm_gym.disturbances import disturbance_state_part
-from fjm_gym.dynamics import P_I, lumped_disturbances, lumped_from_parts, plant_step_from_terms, step_time_terms
+from fjm_gym.dynamics import P_I, lumped_disturbances, plant_step_from_terms, step_time_terms
 from fjm_gym.records import EPISODE
 from fjm_gym.references import evaluate_reference
 from fjm_gym.sensors import measure_state, observation_of
 
 __all__ = ["observe", "reward", "is_diverged", "reads_true_state", "measure", "observation", "plant_period",
-           "true_disturbances", "fjm_step", "new_episode", "episode_buffer_size", "episode_tables", "packed_observe",
-           "packed_step", "NOISE_BLOCK", "STEP_OK", "STEP_DIVERGED", "STEP_NEED_NOISE", "STEP_BAD_ACTION"]
+           "true_disturbances", "disturbance_numerators", "divide_disturbance_numerators", "fjm_step", "new_episode",
+           "episode_buffer_size", "episode_tables", "packed_observe", "packed_step", "NOISE_BLOCK", "STEP_OK",
+           "STEP_DIVERGED", "STEP_NEED_NOISE", "STEP_BAD_ACTION"]
 
 
 @njit_inline
@@ -155,16 +156,16 @@ def plant_period(plant, x, a, act, dist_terms, row, sin_q0, b1_0, b2_0, out):
 def true_disturbances(plant, row, b1, b2, out):
     """``out.d1, out.d2``: the true ``d1, d2`` at the end of the step of time-only terms ``row``,
     from the state parts ``b1, b2`` at the new state (what :func:`plant_period` returns)."""
-    j = 6 * plant.n_sub
-    dist_scale = plant.dist_scale
-    out.d1, out.d2 = lumped_from_parts(row[j] * dist_scale, row[j + 1] * dist_scale, b1, b2, plant.p, plant.w2_in)
+    w1, w2 = disturbance_numerators(plant, row, b1, b2)
+    out.d1, out.d2 = w1 / plant.p[P_I], w2 / plant.w2_in
 
 
 @njit_inline
 def disturbance_numerators(plant, row, b1, b2):
-    """The numerators ``(w1, w2)`` of :func:`true_disturbances`' ``d1 = w1/I``, ``d2 = w2/w2_inertia``,
-    the same operations; :func:`divide_disturbance_numerators` divides them (a recorder of
-    many time points divides in one pass, off the step's critical path)."""
+    """The numerators ``(w1, w2)`` of :func:`true_disturbances`' ``d1 = w1/I``, ``d2 = w2/w2_inertia``
+    (:func:`fjm_gym.dynamics.lumped_from_parts` of the step's time-only parts and ``b1, b2``);
+    :func:`divide_disturbance_numerators` divides them (a recorder of many time points divides in
+    one pass, off the step's critical path)."""
     j = 6 * plant.n_sub
     dist_scale = plant.dist_scale
     return row[j] * dist_scale + b1, row[j + 1] * dist_scale + b2
