@@ -104,7 +104,8 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
     :param loop: an array of one :data:`fjm_agents.records.CLOSED_LOOP_DTYPE` record
         (:func:`fjm_agents.records.new_closed_loop`), advanced in place: the controller's state
         ``s`` at its start, the env's plant and actuator records and the state ``x`` at t = 0
-        (``out``, ``meas``, ``b1``, ``b2`` are computed here); at the end the last finite state.
+        (``out``, ``meas``, ``b1``, ``b2`` are computed here); at the end the last finite state
+        (``out.d1, out.d2`` stay those of t = 0: the recorded ones are in ``recording.d``).
         The controller's plotted signals ``loop.s.sig`` are written at every step only with
         ``run.record_signals``; without, only at the last step (``n_steps − 1``): the RBCFC's
         steps are about 5 % fewer instructions without them (its action and torques are written
