@@ -99,6 +99,7 @@ def new_actuator(torque_rate_limit: float | None, torque_lag: float | None, dt: 
     a["tau"] = tau
     a["decay"] = math.exp(-dt / tau) if tau > 0.0 else 0.0
     a["mean"] = tau * -math.expm1(-dt / tau) / dt if tau > 0.0 else 0.0
+    a["direct"] = int(tau == 0.0 and rate == math.inf)
     a["u"] = 0.0
     return act
 
@@ -121,11 +122,11 @@ def actuate(a, u_max, act, dt):
     :returns: ``(a_clipped, u)``: the action as applied and the mean torque over the period.
     """
     a, c = torque_of_action(a, u_max)
-    rate, tau = act.rate, act.tau
-    u0 = act.u
-    if tau == 0.0 and rate == math.inf:  # no dynamics: the torque is the command (today's model)
+    if act.direct != 0:  # no dynamics: the torque is the command (the paper's model)
         act.u = c
         return a, c
+    rate, tau = act.rate, act.tau
+    u0 = act.u
     d = c - u0
     gap = abs(d) - rate * tau  # how far beyond the lag's linear range (|c − u| ≤ Rτ) the torque is
     s = 1.0 if d >= 0.0 else -1.0

@@ -56,6 +56,7 @@ SENSOR = np.dtype([
     ("encoders", _B),  # measure="encoders": only q and θ are measured (q̇, θ̇ are NaN)
     ("step_q", _F8),  # quantisation step Δ of the link encoder (rad; 0: not quantised)
     ("step_theta", _F8),  # quantisation step Δ of the motor encoder (rad; 0: not quantised)
+    ("exact", _B),  # none of the above: a state within the bounds is read as itself (step_kernel.reads_true_state)
 ], align=True)
 
 #: The actuator model (:func:`fjm_gym.actuator.new_actuator`): constants, then the state ``u``.
@@ -64,6 +65,7 @@ ACTUATOR = np.dtype([
     ("tau", _F8),  # time constant τ of the first-order lag (s; 0: none)
     ("decay", _F8),  # exp(−dt/τ) (0 without lag)
     ("mean", _F8),  # τ(1 − exp(−dt/τ))/dt: the lag's mean response over a period (0 without lag)
+    ("direct", _I8),  # 1: neither limit nor lag (rate = inf, tau = 0): u = command (int: no padding bytes)
     ("u", _F8),  # state: the motor's torque at the last sample (N·m; 0 at rest)
 ], align=True)
 

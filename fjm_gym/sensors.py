@@ -86,6 +86,7 @@ def new_sensor(measure: str, link_encoder_counts: int | None, motor_encoder_coun
     s["step_theta"] = encoder_step(check_counts("motor_encoder_counts", motor_encoder_counts))
     s["noise_std"] = std
     s["noisy"] = bool(np.any(std > 0))
+    s["exact"] = not (s["noisy"] or s["encoders"]) and s["step_q"] == 0.0 and s["step_theta"] == 0.0
     return sensor
 
 

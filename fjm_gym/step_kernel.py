@@ -72,8 +72,9 @@ def reads_true_state(sensor):
     """Whether the sensor's record ``sensor`` reads a state within the bounds as that state, bit
     for bit (no noise, no quantisation, the full state): :func:`fjm_gym.sensors.measure_state`'s
     clip to ``±bound`` is then the identity. Every state a step keeps is within them (else the
-    step diverged) and FJM-v0 refuses an initial state outside."""
-    return not (sensor.noisy or sensor.encoders) and sensor.step_q == 0.0 and sensor.step_theta == 0.0
+    step diverged) and FJM-v0 refuses an initial state outside. The flag ``sensor.exact``, set by
+    :func:`fjm_gym.sensors.new_sensor` (one load per step where four fields were read)."""
+    return sensor.exact
 
 
 @njit_inline
