@@ -25,8 +25,8 @@ from fjm_gym.disturbances import disturbance_state_part, disturbance_time_part, 
 from fjm_gym.references import evaluate_reference
 
 __all__ = [
-    "derivative", "lumped_disturbances", "lumped_from_parts", "rk4_step", "rk4_core", "rk4_stage_times",
-    "plant_step", "plant_step_from_terms", "step_time_terms", "step_time_terms_after", "fill_time_terms",
+    "derivative", "lumped_disturbances", "lumped_from_parts", "lumped_from_numerators", "rk4_step", "rk4_core",
+    "rk4_stage_times", "plant_step", "plant_step_from_terms", "step_time_terms", "step_time_terms_after", "fill_time_terms",
     "time_terms_width",
     "D2_READINGS", "w2_inertia",
 ]
@@ -76,7 +76,14 @@ def derivative(t, x, u, p, w2_in, dist_terms, dist_scale, out):
 def lumped_from_parts(a1, a2, b1, b2, p, w2_in):
     """``d1 = w1/I`` and ``d2 = w2/w2_inertia`` from the time-only parts ``a`` and the
     state parts ``b`` of ``(w1, w2)`` (both already scaled)."""
-    return (a1 + b1) / p[P_I], (a2 + b2) / w2_in
+    return lumped_from_numerators(a1 + b1, a2 + b2, p[P_I], w2_in)
+
+
+@njit_inline
+def lumped_from_numerators(w1, w2, inertia, w2_in):
+    """``d1 = w1/I`` and ``d2 = w2/w2_inertia``: the one place the lumped disturbances are divided
+    (``inertia`` is ``p[P_I]``, ``w2_in`` the inertia dividing ``w2``)."""
+    return w1 / inertia, w2 / w2_in
 
 
 @njit

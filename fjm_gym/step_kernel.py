@@ -22,7 +22,8 @@ import numpy as np
 from fjm_gym._jit import njit, njit_inline
 from fjm_gym.actuator import actuate
 from fjm_gym.disturbances import disturbance_state_part
-from fjm_gym.dynamics import P_I, lumped_disturbances, plant_step_from_terms, step_time_terms
+from fjm_gym.dynamics import (P_I, lumped_disturbances, lumped_from_numerators, plant_step_from_terms,
+                              step_time_terms)
 from fjm_gym.records import EPISODE
 from fjm_gym.references import evaluate_reference
 from fjm_gym.sensors import measure_state, observation_of
@@ -72,8 +73,8 @@ def reads_true_state(sensor):
     """Whether the sensor's record ``sensor`` reads a state within the bounds as that state, bit
     for bit (no noise, no quantisation, the full state): :func:`fjm_gym.sensors.measure_state`'s
     clip to ``±bound`` is then the identity. Every state a step keeps is within them (else the
-    step diverged) and FJM-v0 refuses an initial state outside. The flag ``sensor.exact``, set by
-    :func:`fjm_gym.sensors.new_sensor` (one load per step where four fields were read)."""
+    step diverged) and FJM-v0 refuses an initial state outside. It is the flag ``sensor.exact``,
+    set by :func:`fjm_gym.sensors.new_sensor`: one load per step where four fields were read."""
     return sensor.exact
 
 
@@ -158,7 +159,7 @@ def true_disturbances(plant, row, b1, b2, out):
     """``out.d1, out.d2``: the true ``d1, d2`` at the end of the step of time-only terms ``row``,
     from the state parts ``b1, b2`` at the new state (what :func:`plant_period` returns)."""
     w1, w2 = disturbance_numerators(plant, row, b1, b2)
-    out.d1, out.d2 = w1 / plant.p[P_I], w2 / plant.w2_in
+    out.d1, out.d2 = lumped_from_numerators(w1, w2, plant.p[P_I], plant.w2_in)
 
 
 @njit_inline
@@ -175,12 +176,11 @@ def disturbance_numerators(plant, row, b1, b2):
 @njit_inline
 def divide_disturbance_numerators(plant, w):
     """``w`` (float64, pairs ``w1, w2`` of :func:`disturbance_numerators`) into ``d1, d2`` in place,
-    as :func:`fjm_gym.dynamics.lumped_from_parts` divides."""
-    inertia_1 = plant.p[P_I]
-    inertia_2 = plant.w2_in
+    with :func:`fjm_gym.dynamics.lumped_from_numerators`."""
+    inertia = plant.p[P_I]
+    w2_in = plant.w2_in
     for j in range(w.shape[0] // 2):
-        w[2 * j] = w[2 * j] / inertia_1
-        w[2 * j + 1] = w[2 * j + 1] / inertia_2
+        w[2 * j], w[2 * j + 1] = lumped_from_numerators(w[2 * j], w[2 * j + 1], inertia, w2_in)
 
 
 @njit_inline
