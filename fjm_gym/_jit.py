@@ -15,11 +15,14 @@ from fjm_gym._cache import CACHING
 #: finiteness check, not an exception.
 njit = numba.njit(cache=CACHING, nogil=True, error_model="numpy")
 
-#: For the small kernels called inside hot loops (an RK4 stage, a disturbance term loop, a
-#: controller's building blocks): inlined at numba-IR level into every caller, because a numba
-#: call that is not inlined passes its results through memory and a status code, which costs
-#: more than these kernels' arithmetic. Same numbers as a call: no fast-math, same operations.
-njit_inline = numba.njit(cache=CACHING, nogil=True, error_model="numpy", inline="always")
+#: For the kernels a step is built of (an RK4 stage, a disturbance term loop, a controller's
+#: building blocks): compiled once each and inlined by LLVM into every caller (``alwaysinline``),
+#: because a numba call that is not inlined passes its results through memory and a status code,
+#: which costs more than these kernels' arithmetic. Inlining at numba-IR level instead
+#: (``inline="always"``) runs as fast but types the whole tree again inside every caller, which
+#: made a cold start minutes long (``python benchmarks/bench_compile.py``). Same numbers as a
+#: call: no fast-math, same operations.
+njit_inline = numba.njit(cache=CACHING, nogil=True, error_model="numpy", forceinline=True)
 
 #: For loops over independent copies (the vector env): ``prange`` runs them on all cores.
 njit_parallel = numba.njit(cache=CACHING, nogil=True, error_model="numpy", parallel=True)
