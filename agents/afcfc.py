@@ -35,9 +35,9 @@ from fjm_agents.presets import accepts_preset
 from fjm_agents.rbcfc import advance_filters_and_compensation, scf_output_step
 from fjm_agents.records import new_constants
 from fjm_agents.signals import apply_torque
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit, njit_inline
 
-__all__ = ["AFCFC", "afcfc_act"]
+__all__ = ["AFCFC", "afcfc_act", "afcfc_step"]
 
 # The AFCFC's constants are the nested record ``c.afcfc`` (fjm_agents.records.AFCFC_FIELDS).
 
@@ -106,6 +106,13 @@ def afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     s.theta_hat = decay * theta + (1.0 - decay) * drive / rbar
     advance_filters_and_compensation(s, k.scf, k.comp, a1, a2, a3)
     return u
+
+
+@njit_inline
+def afcfc_step(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals):
+    """:func:`afcfc_act` as the closed loops call a controller's step (the RBCFC's arguments: the
+    AFCFC computes what it needs itself and writes its signals always)."""
+    return afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
 
 
 @njit

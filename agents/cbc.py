@@ -15,9 +15,9 @@ from fjm_agents.policy import ReferencePolicy, act_rows
 from fjm_agents.presets import accepts_preset
 from fjm_agents.records import new_constants
 from fjm_agents.signals import apply_torque
-from fjm_gym._jit import njit
+from fjm_gym._jit import njit, njit_inline
 
-__all__ = ["CBC", "cbc_act"]
+__all__ = ["CBC", "cbc_act", "cbc_step"]
 
 # The CBC's constants are the nested record ``c.cbc`` (fjm_agents.records.CBC_FIELDS).
 
@@ -40,6 +40,13 @@ def cbc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     sig.e3 = x[2] - a2
     sig.e4 = x[3] - a3
     return u
+
+
+@njit_inline
+def cbc_step(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals):
+    """:func:`cbc_act` as the closed loops call a controller's step (the RBCFC's arguments: the
+    CBC computes its ``sin x1`` itself and writes its signals always)."""
+    return cbc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
 
 
 @njit

@@ -11,25 +11,27 @@ Gymnasium loop's, only without the Python overhead.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from fjm_agents.closed_loop_step import closed_loop_step
-from fjm_agents.controller_kernels import KIND_IDS
+from fjm_agents.closed_loop_step import closed_loop_step, closed_loop_step_for
+from fjm_agents.controller_ids import KIND_IDS, KIND_NAMES
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.policy import ReferencePolicy
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
 from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, Recording, new_closed_loop, new_signals
-from fjm_gym._jit import njit, njit_inline
+from fjm_gym._jit import Kernel, njit, njit_inline, specialise
 from fjm_gym._views import borrow, borrow_matrix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms, time_terms_width
 from fjm_gym.step_kernel import disturbance_numerators, divide_disturbance_numerators, observe
 
-__all__ = ["run_closed_loop", "run_settings", "new_work", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
+__all__ = ["run_closed_loop", "closed_loop_kernel", "run_settings", "new_work", "simulate", "Trajectory", "MAX_STEPS",
+           "METRICS"]
 
 #: Longest episode :func:`simulate` records (10⁷ control steps: 1000 s at 10 kHz, 3.7 GB).
 MAX_STEPS = 10_000_000
@@ -94,8 +96,9 @@ def _record_time_point(rec_x, ref_rec, r, x, ref, n_ref):
         ref_rec[r, i] = ref[i]
 
 
-@njit
-def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, res_target, metrics, work, recording):
+def run_closed_loop(run: np.ndarray, loop: np.ndarray, c: np.ndarray, sensor: np.ndarray, dist_terms: np.ndarray,
+                    ref_terms: np.ndarray, noise: np.ndarray, terms: np.ndarray, res_target: np.ndarray,
+                    metrics: np.ndarray, work: np.ndarray, recording: Recording) -> int:
     """Run one closed-loop episode of ``run.n_steps`` FJM-v0 steps from the state ``loop.x`` at t = 0.
 
     :param run: an array of one :data:`fjm_agents.records.RUN_SETTINGS_DTYPE` record
@@ -134,11 +137,29 @@ def run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, r
         plant received from then (NaN at a step that diverged), and with ``run.record_signals``
         also ``meas`` the measurement and ``sig`` the controller's signals of that step.
 
+    It calls the runner compiled for the controller ``run.kind`` (:func:`closed_loop_kernel`).
+
     Every array must be C-contiguous (they are read through borrowed views).
     Returns the number of steps completed (< ``n_steps`` when the plant left its bounds, or
     when a controller output that is not finite made the state non-finite; the env would
     refuse such an action with a ValueError).
     """
+    return closed_loop_kernel(KIND_NAMES[int(run[0]["kind"])])(run, loop, c, sensor, dist_terms, ref_terms, noise,
+                                                                terms, res_target, metrics, work, recording)
+
+
+@functools.cache
+def closed_loop_kernel(kind: str) -> Kernel:
+    """The episode runner (:func:`_run_closed_loop`) compiled for the controller ``kind`` (a key of
+    :data:`fjm_agents.controller_ids.KIND_IDS`) alone: its first call compiles that controller's
+    code and no other's."""
+    return specialise(_run_closed_loop, kind, closed_loop_step=closed_loop_step_for(kind))
+
+
+@njit
+def _run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, res_target, metrics, work, recording):
+    """The kernel of :func:`run_closed_loop`, written for any controller: :func:`closed_loop_kernel`
+    compiles it for one."""
     # The settings in locals: a record field read in the loop would be a load at every use.
     run = run[0]
     kind, u_max, n_steps = run.kind, run.u_max, run.n_steps
@@ -325,7 +346,7 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
                           meas=np.zeros((m, 4)), sig=new_signals(m))
     c = np.ascontiguousarray
     run = run_settings(policy.kind, policy.u_max, n_steps, record_every=1, record_signals=True)
-    done = run_closed_loop(run, loop, policy.constants, k["sensor"], c(k["dist_terms"]), c(k["ref_terms"]), noise,
+    done = closed_loop_kernel(policy.kind)(run, loop, policy.constants, k["sensor"], c(k["dist_terms"]), c(k["ref_terms"]), noise,
                            _NO_TERMS, _NO_RESIDUAL, np.empty(1, METRICS_DTYPE), new_work(k["substeps"]), recording)
     # What diverged: the controller (a non-finite torque, which predict() would raise as
     # ControllerDivergedError) or the plant (a state beyond state_bound); None if neither.

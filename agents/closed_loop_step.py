@@ -13,15 +13,19 @@ side is FJM-v0's own (:func:`fjm_gym.step_kernel.plant_period`), so a loop of th
 
 from __future__ import annotations
 
+import functools
 import math
 
-from fjm_agents.controller_kernels import RBCFC_ID, controller_act_sin
+from fjm_agents.controller_ids import RBCFC_ID
 from fjm_agents.residual_channels import residual_inputs
-from fjm_gym._jit import njit_inline
+from fjm_gym._jit import Kernel, njit_inline, placeholder, specialise
 from fjm_gym._views import borrow
 from fjm_gym.step_kernel import measure, plant_period
 
-__all__ = ["closed_loop_step"]
+__all__ = ["closed_loop_step", "closed_loop_step_for"]
+
+#: The controller's step (:mod:`fjm_agents.controller_kernels`), given by :func:`closed_loop_step_for`.
+controller_step = placeholder("controller_step", "closed_loop_step_for(kind)")
 
 
 @njit_inline
@@ -42,7 +46,8 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
     2. residual (``residual``: a :data:`fjm_agents.records.RESIDUAL_SETTINGS_DTYPE` record;
        with ``residual.channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
        agent's ``res_target`` and the previously applied ``res_applied``);
-    3. controller (:func:`fjm_agents.controller_kernels.controller_act_sin`; the state record
+    3. controller (``controller_step``: the step of :data:`fjm_agents.controller_kernels.CONTROLLER_STEPS`
+       this copy is compiled for, :func:`closed_loop_step_for`; the state record
        ``loop.s``, the constants record ``c`` (:mod:`fjm_agents.records`), its torque of action 1
        ``u_max``), which records the float32 action ``loop.s.sig.action`` as ``policy.predict``
        returns it;
@@ -58,8 +63,9 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
     meas = loop.meas
     x = borrow(loop.x)  # (a record field too, but a C view of it is faster to index in the RK4 stages)
     exact = measure(sensor, plant.bound, out, noise, i, meas)
-    mx = meas.x
-    mref = meas.ref
+    # the controllers take plain arrays (a record's nested array is another type: a second compile)
+    mx = borrow(meas.x)
+    mref = borrow(meas.ref)
     sin_q = math.sin(x[0])
     # The RBCFC needs sin of the measured q, the plant's first RK4 stage sin of the true q: one sin
     # when they are the same number: a reading of the true state (``out.x`` is ``x``), told by the
@@ -77,9 +83,18 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
         a1_res, u_res, res_applied = residual_inputs(residual, res_target, res_applied, mx[0] - mref[0])
     # meas.x and meas.ref are views of the record's memory, without reference counting
     s = loop.s
-    controller_act_sin(kind, s, c, mx, sin_m, mref, a1_res, u_res, u_max, signals)
+    controller_step(s, c, mx, sin_m, mref, a1_res, u_res, u_max, signals)
     diverged, _, u, b1, b2 = plant_period(plant, x, s.sig.action, loop.act, dist_terms, row, sin_q, loop.b1, loop.b2,
                                           out)
     loop.b1 = b1
     loop.b2 = b2
     return diverged, u, res_applied
+
+
+@functools.cache
+def closed_loop_step_for(kind: str) -> Kernel:
+    """:func:`closed_loop_step` compiled for the controller ``kind`` alone (a key of
+    :data:`fjm_agents.controller_ids.KIND_IDS`): a loop of it compiles only that controller's code."""
+    from fjm_agents.controller_kernels import controller_step_of  # not at import: see that module
+
+    return specialise(closed_loop_step, kind, controller_step=controller_step_of(kind))

@@ -15,7 +15,7 @@ from fjm_gym.dynamics import time_terms_width
 from fjm_gym.env import FJMEnv, action_to_float
 from fjm_agents.records import RESIDUAL_CONSTANTS_DTYPE, RESIDUAL_EPISODE_DTYPE, copy_records
 from fjm_agents.residual_channels import CHANNEL_NONE
-from fjm_agents.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step
+from fjm_agents.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, agent_step_for
 from fjm_gym.step_kernel import NOISE_BLOCK, observe
 
 __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
@@ -361,15 +361,16 @@ class FJMResidualEnv(gym.Env):
         """Advance ``n`` control steps with the agent's ``action`` held (its residual through the
         action filter and the channel of :func:`fjm_agents.residual_kernel.residual_inputs`), and
         write the observation into ``obs`` (float32, shape ``(1, observation size)``), in one
-        compiled call (:func:`fjm_agents.residual_kernel.residual_agent_step`, which also advances
+        compiled call (:func:`fjm_agents.residual_kernel.residual_agent_step`, compiled for the base
+        controller by :func:`~fjm_agents.residual_kernel.agent_step_for`, which also advances
         the shadow run of ``reward_baseline="base"`` and computes the reward and the info values:
         its tuple is returned). ``base_only``: no residual at all (the run up to a snapshot start,
         a reset's observation with ``n`` 0), leaving the action filter's state, the previous action
         and the shadow alone."""
         if self._noisy:  # (without noise the ring is one row of zeros, and reading k costs a numpy call)
             self._ensure_noise(self._k + n)
-        return residual_agent_step(self._consts, self._ep, self._shadow, 0, *self._tables, self._noise, self._no_terms,
-                                   self._scratch, n, action, base_only, obs)
+        return agent_step_for(self.base_name)(self._consts, self._ep, self._shadow, 0, *self._tables, self._noise,
+                                              self._no_terms, self._scratch, n, action, base_only, obs)
 
     # -- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -2,19 +2,26 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
+import numba
 import numpy as np
 
-from fjm_agents.closed_loop_step import closed_loop_step
+from fjm_agents.closed_loop_step import closed_loop_step, closed_loop_step_for
+from fjm_agents.records import CLOSED_LOOP_DTYPE
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_inputs
-from fjm_gym._jit import njit, njit_inline
-from fjm_gym._views import borrow, borrow_matrix, borrow_row
+from fjm_gym._jit import Kernel, njit, njit_inline, specialise
+from fjm_gym._views import borrow, borrow_matrix, borrow_prefix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms
 
 __all__ = ["CHANNEL_ALPHA1", "CHANNEL_TORQUE", "CHANNEL_K1_SCALE", "residual_inputs", "residual_control_steps",
-           "residual_observation", "agent_observation", "residual_agent_step"]
+           "residual_observation", "agent_observation", "residual_agent_step", "agent_step_for"]
+
+#: The closed loop's record type: the episode record's first fields, handed to the one step as such
+#: (:func:`fjm_gym._views.borrow_prefix`), so that the step is the episode runner's, compiled once.
+_CLOSED_LOOP = numba.from_dtype(CLOSED_LOOP_DTYPE)
 
 
 @njit_inline
@@ -75,8 +82,8 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
             row = scratch
             step_time_terms(k, plant.dt, plant.n_sub, dist_terms, ref_terms, row)
         # the episode record begins with CLOSED_LOOP_DTYPE's fields: the step advances them in place
-        diverged, u, applied = closed_loop_step(g.kind, e, g.c, g.u_max, g.sensor, noise, k % n_noise, residual, target,
-                                                applied, dist_terms, row, True)
+        diverged, u, applied = closed_loop_step(g.kind, borrow_prefix(e, _CLOSED_LOOP), g.c, g.u_max, g.sensor, noise,
+                                                k % n_noise, residual, target, applied, dist_terms, row, True)
         if diverged:
             done = j
             break
@@ -266,3 +273,11 @@ def residual_agent_step(consts, episodes, shadows, i, dist_terms, ref_terms, noi
                 reward -= g.torque_weight * torque_term
     return (done, reward, e.k * g.dt, e_rms, max_e, e.out.e1, e.s.sig.torque, math.sqrt(sum_u2 / max(done, 1)),
             action * g.residual_scale, diverged)
+
+
+@functools.cache
+def agent_step_for(kind: str) -> Kernel:
+    """:func:`residual_agent_step` compiled for the base controller ``kind`` alone (a key of
+    :data:`fjm_agents.controller_ids.KIND_IDS`; ``"none"``: no base)."""
+    steps = specialise(residual_control_steps, kind, closed_loop_step=closed_loop_step_for(kind))
+    return specialise(residual_agent_step, kind, residual_control_steps=steps)

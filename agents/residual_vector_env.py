@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -14,7 +15,8 @@ from numba import prange
 
 from fjm_agents.records import RESIDUAL_EPISODE_DTYPE, RESIDUAL_VECTOR_INFO_DTYPE
 from fjm_agents.residual_env import FJMResidualEnv
-from fjm_agents.residual_kernel import residual_agent_step
+from fjm_agents.residual_kernel import agent_step_for, residual_agent_step
+from fjm_gym._jit import njit, njit_parallel, specialise
 from fjm_gym import EPISODE_STEPS
 from fjm_gym._views import borrow_block, borrow_matrix, borrow_row
 from fjm_gym.disturbances import is_random_disturbance
@@ -22,7 +24,7 @@ from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.references import is_random_reference
 from fjm_gym.vector_env import (
     _MAX_SHARED_BYTES, _MAX_SHARED_STEPS, NativeVectorEnv, check_vector_arguments, copy_seeds, reset_mask,
-    serial_and_parallel,
+
 )
 
 __all__ = ["FJMResidualVectorEnv", "UNSUPPORTED_OPTIONS"]
@@ -108,7 +110,12 @@ def _agent_steps(actions, skip, copies, shadows, consts, dist, ref, noise, share
     return -1
 
 
-_agent_steps_serial, _agent_steps_parallel = serial_and_parallel(_agent_steps)
+@functools.cache
+def agent_steps_for(kind: str, parallel: bool) -> Any:
+    """:func:`_agent_steps` for the base controller ``kind`` (its agent step,
+    :func:`fjm_agents.residual_kernel.agent_step_for`), for one core or for all (``parallel``)."""
+    return specialise(_agent_steps, f"{kind}_{'parallel' if parallel else 'serial'}",
+                      njit_parallel if parallel else njit, residual_agent_step=agent_step_for(kind))
 
 
 def _shared_time_terms(env: FJMResidualEnv, max_episode_steps: int | None) -> np.ndarray:
@@ -320,7 +327,7 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         ``terminated``, ``truncated``; returns the first copy whose action is not finite, or −1.
         (``benchmarks/bench_residual_vector.py`` times it apart from ``step``.)"""
         arr = self._arrays
-        return (_agent_steps_parallel if self._parallel else _agent_steps_serial)(
+        return agent_steps_for(self._copies[0].base_name, self._parallel)(
             actions, skip, arr["copy"], arr["shadow"], self._consts, arr["dist"], arr["ref"], arr["noise"], self._shared,
             arr["scratch"], obs, rew, info, terminated, truncated)
 

@@ -13,7 +13,7 @@ from fjm_agents.records import SIGNALS, STATE_DTYPE, new_state  # noqa: F401  (r
 from fjm_gym._jit import njit_inline
 from fjm_gym.actuator import action_of_torque
 
-__all__ = ["SIGNALS", "STATE_DTYPE", "new_state", "apply_torque"]
+__all__ = ["SIGNALS", "STATE_DTYPE", "new_state", "apply_torque", "residual_only_step"]
 
 
 
@@ -32,3 +32,10 @@ def apply_torque(s, u_cmd, residual_torque, u_max):
     sig.action = a
     sig.torque = u
     return u
+
+
+@njit_inline
+def residual_only_step(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals):
+    """The closed loops' step without a base controller (FJMResidual-v0's ``base="none"``,
+    :mod:`fjm_agents.controller_kernels`): the torque is the residual alone."""
+    return apply_torque(s, 0.0, torque_residual, u_max)

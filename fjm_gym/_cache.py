@@ -1,15 +1,18 @@
 """Where numba caches this project's compiled kernels, and when a cached kernel is stale.
 
 Numba keys a cached kernel on the source of the file that defines it. Our kernels inline kernels
-of other files (``inline="always"``, :data:`fjm_gym._jit.njit_inline`) and read constants of other
-modules, so an edit of ``dynamics.py`` must also invalidate the cached env step of
-``step_kernel.py``. :class:`ProjectCacheLocator` therefore stamps every kernel of the packages
-``fjm_gym`` and ``agents`` with one hash of all their Python sources: any edit of any of them
-recompiles all our kernels (conservative, and simple enough to trust). Kernels of other packages
-keep numba's own locators. The hash is taken when this module is imported; a process loads or
-saves a cached kernel only while the sources on disk still have that hash, so that a module
-imported after an edit (whose kernels then mix old and new code) never serves or stores code under
-a stamp that does not describe it.
+of other files (:data:`fjm_gym._jit.njit_inline`) and read constants of other modules, so an edit
+of ``dynamics.py`` must also invalidate the cached env step of ``step_kernel.py``.
+:class:`ProjectCacheLocator` therefore stamps every kernel of the packages ``fjm_gym`` and
+``fjm_agents`` with a hash of the sources it reaches: its own file and every module of the two
+packages that file imports, directly or through others (:func:`reached_sources`, read from the
+sources without running them). An edit recompiles the kernels whose modules reach the edited file
+and no others: an edit of a controller leaves FJM-v0's kernels (``fjm_gym`` never imports
+``fjm_agents``) cached. Kernels of other packages keep numba's own locators. The sources are
+hashed when this module is imported; a process loads or saves a cached kernel only while the
+sources it reaches are still those on disk, so that a module imported after an edit (whose
+kernels then mix old and new code) never serves or stores code under a stamp that does not
+describe it.
 
 The cache directory is the first usable of:
 
@@ -26,6 +29,8 @@ created and written. If a location set by a variable is not usable, or only 5 is
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
 import importlib.util
 import os
@@ -37,7 +42,8 @@ from pathlib import Path
 from numba.core import caching, config
 from numba.misc.appdirs import AppDirs
 
-__all__ = ["KernelCacheWarning", "ProjectCacheLocator", "CACHE_ROOT", "CACHING", "SOURCE_STAMP", "install"]
+__all__ = ["KernelCacheWarning", "ProjectCacheLocator", "CACHE_ROOT", "CACHING", "reached_sources", "stamp_of",
+           "sources_unchanged", "install"]
 
 #: The packages whose kernels this locator caches (import names; the repository's ``agents/``
 #: folder is installed as ``fjm_agents``, see pyproject.toml).
@@ -66,25 +72,16 @@ def _sources(package_dirs: tuple[str, ...]) -> list[Path]:
     return sorted(p for d in package_dirs for p in Path(d).rglob("*.py") if "__pycache__" not in p.parts)
 
 
-def _source_stamp(package_dirs: tuple[str, ...], sources: list[Path]) -> str:
-    """SHA-256 of every source file (its path in the package and its bytes)."""
-    top = Path(package_dirs[0]).parent
-    digest = hashlib.sha256()
-    for path in sources:
-        digest.update(Path(os.path.relpath(path, top)).as_posix().encode() + b"\0")
-        digest.update(path.read_bytes() + b"\0")
-    return digest.hexdigest()
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _file_states(sources: list[Path]) -> tuple:
-    states = []
-    for path in sources:
-        try:
-            st = path.stat()
-        except OSError:
-            return ()
-        states.append((st.st_mtime_ns, st.st_size))
-    return tuple(states)
+def _file_state(path: Path) -> tuple[int, int] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size
 
 
 def _subdir(root: str, source_dir: str) -> str:
@@ -154,53 +151,141 @@ def choose_cache_root(source_dirs: list[str], explicit: str | None, numba_dir: s
 
 
 _PACKAGE_DIRS = _package_dirs()
-_SOURCES = _sources(_PACKAGE_DIRS)
-_STATES = _file_states(_SOURCES)
-#: Hash of all sources of :data:`PACKAGES` at import: the freshness stamp of our cached kernels.
-SOURCE_STAMP = _source_stamp(_PACKAGE_DIRS, _SOURCES)
+_TOP = Path(_PACKAGE_DIRS[0]).parent
+#: Every source of :data:`PACKAGES` at import, with its digest and ``stat`` state: what the
+#: kernels compiled in this process are built from (a file read later is checked against it).
+_SNAPSHOT: dict[Path, tuple[str, tuple[int, int] | None]] = {
+    path: (_file_digest(path), _file_state(path)) for path in _sources(_PACKAGE_DIRS)}
 
 
-def sources_unchanged() -> bool:
-    """Whether the sources on disk still hash to :data:`SOURCE_STAMP` (a cheap ``stat`` of each
-    file first; the hash again only if one of them was touched)."""
-    global _STATES
-    states = _file_states(_SOURCES)
-    if states == _STATES:
-        return True
-    try:
-        same = _source_stamp(_PACKAGE_DIRS, _SOURCES) == SOURCE_STAMP
-    except OSError:  # a file was removed
-        return False
-    if same:
-        _STATES = states
-    return same
+def _module_files() -> dict[str, Path]:
+    """Import name -> source file, for every module of :data:`PACKAGES` (``fjm_agents`` lives in
+    the checkout's ``agents/``)."""
+    names = {}
+    for package, folder in zip(PACKAGES, _PACKAGE_DIRS):
+        for path in _SNAPSHOT:
+            if path.is_relative_to(folder):
+                parts = path.relative_to(folder).with_suffix("").parts
+                if parts[-1] == "__init__":
+                    parts = parts[:-1]
+                names[".".join((package, *parts))] = path
+    return names
+
+
+_MODULES = _module_files()
+_FILE_MODULES = {path: name for name, path in _MODULES.items()}
+
+
+def _module_level(tree: ast.AST):
+    """The nodes of ``tree`` outside function bodies: a kernel sees its module's globals, which
+    only module-level code binds (an import inside a function binds a local of that function)."""
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        yield node
+        todo.extend(child for child in ast.iter_child_nodes(node)
+                    if not isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)))
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """The modules of :data:`PACKAGES` that the source ``path`` imports at module level (static:
+    the file is parsed, not run), with the package of a name imported from a package."""
+    module = _FILE_MODULES.get(path, "")
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in _module_level(ast.parse(path.read_bytes(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # a relative import
+                anchor = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                base = f"{anchor}.{base}" if base else anchor
+            found.add(base)
+            found.update(f"{base}.{alias.name}" for alias in node.names)  # a submodule imported by name
+    return {name for name in found if name in _MODULES}
+
+
+@functools.lru_cache(maxsize=None)
+def reached_sources(path: Path) -> tuple[Path, ...]:
+    """The sources a kernel defined in ``path`` may inline or read: ``path`` and every module of
+    :data:`PACKAGES` it imports, directly or through others (sorted). A kernel reaches other
+    kernels and constants only through its module's imports (numba compiles what a kernel's
+    globals name), so an edit of any other file leaves it fresh."""
+    seen = {path}
+    todo = [path]
+    while todo:
+        for name in _imported_modules(todo.pop()):
+            dep = _MODULES[name]
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    return tuple(sorted(seen))
+
+
+def _digest(path: Path) -> str:
+    """The digest of ``path`` as this process read it (the snapshot at import; a file that did not
+    exist then, at its first use)."""
+    if path not in _SNAPSHOT:
+        _SNAPSHOT[path] = (_file_digest(path), _file_state(path))
+    return _SNAPSHOT[path][0]
+
+
+def stamp_of(paths: tuple[Path, ...]) -> str:
+    """SHA-256 over the sources ``paths`` (each one's path in the package and its digest)."""
+    h = hashlib.sha256()
+    for path in paths:
+        h.update(Path(os.path.relpath(path, _TOP)).as_posix().encode() + b"\0" + _digest(path).encode() + b"\0")
+    return h.hexdigest()
+
+
+def sources_unchanged(paths: tuple[Path, ...]) -> bool:
+    """Whether the sources ``paths`` on disk are still what this process read (a cheap ``stat``
+    of each first; the digest again only for a file that was touched)."""
+    for path in paths:
+        digest, state = _SNAPSHOT.get(path, (None, None))
+        now = _file_state(path)
+        if now is None:
+            return False
+        if now != state:
+            try:
+                if _file_digest(path) != digest:
+                    return False
+            except OSError:
+                return False
+            _SNAPSHOT[path] = (digest, now)
+    return True
 
 
 class _Stamp:
-    """What numba stores with each cached kernel of ours and compares at load: equal to a stored
-    stamp only if that is :data:`SOURCE_STAMP` and the sources are still those; stored as
-    :data:`SOURCE_STAMP`, or, if the sources changed since import, as a value no process matches."""
+    """What numba stores with a cached kernel of ours and compares at load: equal to a stored
+    stamp only if that is the digest of the sources the kernel reaches (:func:`reached_sources`)
+    and those are still what this process read; stored as that digest, or, if they changed since
+    this process read them, as a value no process matches."""
 
-    __slots__ = ()
+    __slots__ = ("paths", "digest")
     __hash__ = None
 
+    def __init__(self, paths: tuple[Path, ...]) -> None:
+        self.paths = paths
+        self.digest = stamp_of(paths)
+
     def __eq__(self, other: object) -> bool:
-        return other == SOURCE_STAMP and sources_unchanged()
+        return other == self.digest and sources_unchanged(self.paths)
 
     def __ne__(self, other: object) -> bool:
         return not self.__eq__(other)
 
     def __reduce__(self):
-        return str, (SOURCE_STAMP if sources_unchanged() else "sources changed after import: never fresh",)
+        return str, (self.digest if sources_unchanged(self.paths) else "sources changed after import: never fresh",)
 
     def __repr__(self) -> str:
-        return f"<fjm_gym sources {SOURCE_STAMP[:12]}>"
+        return f"<fjm_gym sources {self.digest[:12]} of {len(self.paths)} files>"
 
 
-_STAMP = _Stamp()
 _user_cache = AppDirs(appname="fjm_gym", appauthor=False).user_cache_dir
 _root, _warning = choose_cache_root(
-    sorted({str(p.parent) for p in _SOURCES}), os.environ.get("FJM_GYM_CACHE_DIR") or None,
+    sorted({str(p.parent) for p in _SNAPSHOT}), os.environ.get("FJM_GYM_CACHE_DIR") or None,
     config.CACHE_DIR or None, _user_cache, _private_temp_root)
 #: Whether the kernels are cached on disk at all.
 CACHING = _root is not None
@@ -213,10 +298,12 @@ _OURS = tuple(os.path.join(os.path.realpath(d), "") for d in _PACKAGE_DIRS)
 
 class ProjectCacheLocator(caching._CacheLocator):
     """Numba cache locator for the kernels of :data:`PACKAGES` (others get numba's locators):
-    stamped with :data:`SOURCE_STAMP`, stored under :data:`CACHE_ROOT`."""
+    stamped with the digest of the sources each reaches (:func:`reached_sources`), stored under
+    :data:`CACHE_ROOT`."""
 
     def __init__(self, py_func, py_file: str) -> None:
         self._py_file = py_file
+        self._reaches = getattr(py_func, "__fjm_reaches__", None)  # a specialised copy (fjm_gym._jit.specialise)
         self._lineno = py_func.__code__.co_firstlineno
         source_dir = os.path.dirname(os.path.realpath(py_file))
         self._cache_path = os.path.join(source_dir, "__pycache__") if not CACHE_ROOT else _subdir(CACHE_ROOT,
@@ -226,7 +313,9 @@ class ProjectCacheLocator(caching._CacheLocator):
         return self._cache_path
 
     def get_source_stamp(self) -> _Stamp:
-        return _STAMP
+        if self._reaches is not None:
+            return _Stamp(tuple(sorted(self._reaches)))
+        return _Stamp(reached_sources(Path(os.path.realpath(self._py_file))))
 
     def get_disambiguator(self) -> str:
         return str(self._lineno)

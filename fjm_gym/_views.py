@@ -24,7 +24,7 @@ from numba.extending import intrinsic
 
 from fjm_gym._jit import njit_inline
 
-__all__ = ["borrow", "borrow_matrix", "borrow_row", "borrow_block", "borrow_span"]
+__all__ = ["borrow", "borrow_matrix", "borrow_row", "borrow_block", "borrow_span", "borrow_prefix"]
 
 
 @intrinsic
@@ -63,3 +63,24 @@ def borrow_row(a, i):
 def borrow_block(a, i, n):
     """``a[i, :n]`` of a C-contiguous 3-D float64 array."""
     return carray(_f64_pointer(a.ctypes.data + 8 * i * a.shape[1] * a.shape[2]), (n, a.shape[2]))
+
+
+@intrinsic
+def borrow_prefix(typingctx, record, like):
+    """The first fields of ``record`` as a record of the type ``like`` (a numba record type, e.g.
+    ``numba.from_dtype(CLOSED_LOOP_DTYPE)`` as a global), where ``record`` begins with exactly those
+    fields at the same offsets: the same memory, so that a kernel taking ``like`` records is
+    compiled once for both (numba would otherwise compile it again for the longer record)."""
+    if not isinstance(record, types.Record) or not isinstance(like, types.TypeRef):
+        return None
+    target = like.instance_type
+    if not isinstance(target, types.Record):
+        return None
+    for name in target.fields:
+        if name not in record.fields or record.typeof(name) != target.typeof(name) or \
+                record.offset(name) != target.offset(name):
+            return None  # a typing error: the record does not begin with those fields
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(signature.return_type))
+    return target(record, like), codegen

@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from fjm_gym._jit import njit, njit_inline
+from fjm_gym._views import borrow
 from fjm_gym.actuator import actuate
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import (P_I, lumped_disturbances, lumped_from_numerators, plant_step_from_terms,
@@ -46,7 +47,7 @@ def observe(plant, t, x, dist_terms, ref_terms, out):
     ox = out.x
     for i in range(4):
         ox[i] = x[i]
-    ref = out.ref
+    ref = borrow(out.ref)  # a plain array, as the time-terms row the reference is written to elsewhere
     evaluate_reference(t, ref_terms, ref)
     out.d1, out.d2 = lumped_disturbances(t, x, plant.p, plant.w2_in, dist_terms, plant.dist_scale)
     out.e1 = x[0] - ref[0]
@@ -252,7 +253,7 @@ def packed_observe(header, buf, k, obs):
     h = header[0]
     noise, dist_terms, ref_terms, _ = episode_tables(h, buf)
     plant = h.plant
-    observe(plant, k * plant.dt, h.x, dist_terms, ref_terms, h.out)
+    observe(plant, k * plant.dt, borrow(h.x), dist_terms, ref_terms, h.out)
     i = h.noise_i
     observation(h.sensor, plant.bound, h.out, noise, i, h.meas, obs)
     if h.sensor.noisy:
@@ -280,7 +281,7 @@ def packed_step(header, buf, k, action, obs, state, ref):
         return STEP_BAD_ACTION, k, 0.0, 0.0, 0.0, 0.0, 0.0
     noise, dist_terms, ref_terms, row = episode_tables(h, buf)
     plant = h.plant
-    x = h.x
+    x = borrow(h.x)  # a plain array, as the closed loops pass the state (one compile of the step)
     out = h.out
     dt = plant.dt
     step_time_terms(k, dt, plant.n_sub, dist_terms, ref_terms, row)

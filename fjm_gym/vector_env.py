@@ -18,7 +18,7 @@ from numba.extending import intrinsic
 
 from fjm_gym import EPISODE_STEPS
 from fjm_gym._jit import njit, njit_inline, njit_parallel
-from fjm_gym._views import borrow_block, borrow_row
+from fjm_gym._views import borrow, borrow_block, borrow_row
 from fjm_gym.actuator import reset_actuator
 from fjm_gym.disturbances import disturbance_state_part, is_random_disturbance, state_dependent_rows
 from fjm_gym.dynamics import (
@@ -153,7 +153,7 @@ def _reset_copy(c, g, drawn, dist, ref, noise, obs):
     reset_actuator(c.act)  # the motor starts without torque
     c.k = 0
     c.elapsed = 0
-    observe(plant, 0.0, x, dist, ref, c.out)
+    observe(plant, 0.0, borrow(x), dist, ref, c.out)
     c.b1, c.b2 = disturbance_state_part(x[1], x[3], dist, plant.dist_scale)  # the first step's first RK4 stage
     observation(g.sensor, plant.bound, c.out, noise, 0, c.meas, obs)
     c.noise_i = 1 if g.sensor.noisy else 0
@@ -248,7 +248,7 @@ def _step_copies(actions, autoreset, copies, consts, dist, dist_state, ref, draw
             else:
                 row = borrow_row(scratch, i)
                 step_time_terms(ki, c.plant.dt, c.plant.n_sub, dist_i, ref_i, row)
-            diverged, u, b1, b2 = fjm_step(c.plant, g.sensor, c.x, actions[i], c.act, dist_state_i, row, c.b1, c.b2,
+            diverged, u, b1, b2 = fjm_step(c.plant, g.sensor, borrow(c.x), actions[i], c.act, dist_state_i, row, c.b1, c.b2,
                                            noise_i, c.noise_i, c.out, c.meas, borrow_row(obs, i))
             c.b1 = b1  # the next step's first RK4 stage is at the new state
             c.b2 = b2

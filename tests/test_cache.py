@@ -59,11 +59,11 @@ with warnings.catch_warnings(record=True) as caught:
         result.update(env=env.step(np.zeros(1, np.float32))[4]["state"].tolist(), packed_step=hits(packed_step))
     if SIMULATE:
         from fjm_agents import RBCFC
-        from fjm_agents.closed_loop import run_closed_loop, simulate
+        from fjm_agents.closed_loop import closed_loop_kernel, simulate
 
         traj = simulate(RBCFC(env), env, seed=0, n_steps=1)
         result.update(simulate=traj.x[1].tolist(), simulate_derivative=period(ki["x"], float(traj.u[0])),
-                      run_closed_loop=hits(run_closed_loop))
+                      run_closed_loop=hits(closed_loop_kernel("rbcfc")))
 result["warnings"] = [f"{w.category.__name__}: {w.message}" for w in caught]
 print(json.dumps(result))
 """
@@ -122,6 +122,22 @@ def test_editing_a_kernel_in_another_file_recompiles_its_callers(tmp_path):
     assert _close(edited["env"], edited["env_derivative"]), "env.step kept the old physics"
     assert _close(edited["simulate"], edited["simulate_derivative"]), "simulate kept the old physics"
     assert edited["packed_step"][1] >= 1 and edited["run_closed_loop"][1] >= 1
+
+
+def test_an_edit_recompiles_only_the_kernels_that_reach_the_edited_file(tmp_path):
+    # FJM-v0's kernels (fjm_gym) never import a controller, and the episode runner compiled for
+    # the RBCFC reaches the RBCFC's sources alone: an edit of the AFCFC leaves both cached, an
+    # edit of the RBCFC's command filter recompiles the runner and leaves FJM-v0's kernels cached.
+    src = _copy_sources(tmp_path)
+    first = _probe(src, simulate=True)
+    assert first["packed_step"][1] >= 1 and first["run_closed_loop"][1] >= 1, "nothing was compiled"
+    for name, runner_compiled in (("afcfc.py", False), ("command_filter.py", True)):
+        source = src / "fjm_agents" / name
+        source.write_text(source.read_text() + "\n# an edit\n")
+        edited = _probe(src, simulate=True)
+        assert edited["packed_step"] == [1, 0] and edited["derivative"] == [1, 0], f"{name}: FJM-v0 recompiled"
+        assert (edited["run_closed_loop"][1] >= 1) == runner_compiled, (name, edited["run_closed_loop"])
+        assert edited["env"] == first["env"] and edited["simulate"] == first["simulate"]
 
 
 @pytest.mark.parametrize("temp", ["writable", "unusable"])

@@ -1,0 +1,224 @@
+"""Compile time: how long a user waits for the first result, with an empty kernel cache (cold) and
+with the cache the cold run wrote (warm), each figure from fresh processes.
+
+    python benchmarks/bench_compile.py             # the first-use figures, the edit, fjm-reproduce
+    python benchmarks/bench_compile.py --commands  # + fjm-benchmark (the README's main job)
+    python benchmarks/bench_compile.py --suite     # + the README's test line, cold and warm
+
+Each case runs on a copy of the package sources (``fjm_gym``, ``agents`` as ``fjm_agents``) in a
+temporary directory, with a kernel cache of its own (``FJM_GYM_CACHE_DIR``), so the checkout's
+caches are neither used nor touched; the test suite runs in the checkout with a cache of its own.
+The figures are written, with the machine and its load, to ``docs/core/compile.json`` and
+``docs/core/compile.md`` (the table the documentation includes), and the cold compile of each
+top-level kernel to ``fjm_gym/compile_estimates.json`` (what the line on stderr during a first run
+quotes, :mod:`fjm_gym._feedback`). ``--no-write`` only prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "docs" / "core"
+ESTIMATES = ROOT / "fjm_gym" / "compile_estimates.json"
+
+#: Each probe prints one JSON line: the seconds of its phases and the top-level compiles it saw.
+PROBES = {
+    "FJM-v0": """
+import gymnasium as gym, numpy as np
+t = time.perf_counter()
+env = gym.make("fjm_gym:FJM-v0"); env.reset(seed=0); env.step(np.zeros(1, np.float32))
+phases["first step"] = time.perf_counter() - t
+""",
+    "FJMResidual-v0": """
+import gymnasium as gym, numpy as np
+t = time.perf_counter()
+env = gym.make("fjm_gym:FJMResidual-v0"); env.reset(seed=0); env.step(np.zeros(1, np.float32))
+phases["first step"] = time.perf_counter() - t
+""",
+    "simulate": """
+import gymnasium as gym
+from fjm_agents import RBCFC
+from fjm_agents.closed_loop import simulate
+t = time.perf_counter()
+env = gym.make("fjm_gym:FJM-v0"); simulate(RBCFC(env), env, seed=0, n_steps=1000)
+phases["first step"] = time.perf_counter() - t
+""",
+    "run_batch": """
+from fjm_agents.batch import Episode, run_batch
+t = time.perf_counter()
+run_batch([Episode(controller="rbcfc", seed=s) for s in range(2)], n_steps=1000)
+phases["first step"] = time.perf_counter() - t
+""",
+}
+
+#: What each probe's figure means in the table.
+LABELS = {
+    "FJM-v0": "FJM-v0: `gym.make` + `reset` + first `step`",
+    "FJMResidual-v0": "FJMResidual-v0: `gym.make` + `reset` + first `step`",
+    "simulate": "first `simulate` (RBCFC, from `gym.make`)",
+    "run_batch": "first `run_batch` (RBCFC, 2 episodes)",
+}
+
+HEADER = """
+import json, sys, time
+start = time.perf_counter()
+import fjm_gym, fjm_agents
+from fjm_gym._feedback import observe
+phases = {"import": time.perf_counter() - start}
+"""
+FOOTER = """
+print(json.dumps({"phases": phases, "compiles": observe().log}))
+"""
+
+
+def _copy_sources(dest: Path) -> Path:
+    for folder, package in (("fjm_gym", "fjm_gym"), ("agents", "fjm_agents")):
+        shutil.copytree(ROOT / folder, dest / package, ignore=shutil.ignore_patterns("__pycache__"))
+    return dest
+
+
+def _environment(src: Path, cache: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("FJM_GYM_CACHE_DIR", "NUMBA_CACHE_DIR", "FJM_GYM_QUIET")}
+    env.update(PYTHONPATH=str(src), FJM_GYM_CACHE_DIR=str(cache), FJM_GYM_QUIET="1")
+    return env
+
+
+def _probe(src: Path, cache: Path, body: str) -> dict:
+    done = subprocess.run([sys.executable, "-c", HEADER + body + FOOTER], cwd=src, env=_environment(src, cache),
+                          capture_output=True, text=True, timeout=1800)
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr[-3000:])
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _command(src: Path, cache: Path, args: list[str]) -> float:
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, *args], cwd=src, env=_environment(src, cache), capture_output=True,
+                          text=True, timeout=3600)
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr[-3000:])
+    return time.perf_counter() - start
+
+
+def _machine() -> dict:
+    import llvmlite.binding as llvm
+    import numba
+
+    model = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"cpu": model, "llvm_host": llvm.get_host_cpu_name(), "cores": cores, "python": platform.python_version(),
+            "numba": numba.__version__, "system": platform.system()}
+
+
+def _row(label: str, cold: float, warm: float | None, goal: str) -> dict:
+    return {"what": label, "cold_s": round(cold, 2), "warm_s": None if warm is None else round(warm, 2), "goal": goal}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--commands", action="store_true", help="also fjm-benchmark (minutes cold)")
+    parser.add_argument("--suite", action="store_true", help="also the README's test line, cold and warm")
+    parser.add_argument("--no-write", action="store_true", help="print only; write nothing")
+    args = parser.parse_args()
+    load_before = os.getloadavg()
+    rows = []
+    estimates: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        src = _copy_sources(Path(tmp) / "src")
+        for name, body in PROBES.items():
+            cache = Path(tmp) / f"cache-{name}"
+            cold = _probe(src, cache, body)
+            warm = _probe(src, cache, body)
+            for kernel, seconds, within in cold["compiles"]:
+                if seconds > estimates.get(kernel, {}).get("seconds", 0.0):
+                    estimates[kernel] = {"seconds": round(seconds, 2), "kernels": within}
+            rows.append(_row(LABELS[name], cold["phases"]["first step"], warm["phases"]["first step"],
+                             {"FJM-v0": "≤ 3 s", "FJMResidual-v0": "≤ 15 s"}.get(name, "≤ 10 s")))
+            if name == "FJM-v0":
+                rows.insert(0, _row("`import fjm_gym, fjm_agents`", cold["phases"]["import"],
+                                    warm["phases"]["import"], ""))
+            print(f"{rows[-1]['what']}: cold {rows[-1]['cold_s']:.2f} s, warm {rows[-1]['warm_s']:.2f} s", flush=True)
+
+        # An edit of a controller's source: FJM-v0's kernels and the RBCFC's runner stay cached.
+        cache = Path(tmp) / "cache-simulate"
+        _probe(src, Path(tmp) / "cache-simulate", PROBES["FJM-v0"])  # FJM-v0's kernels into that cache too
+        afcfc = src / "fjm_agents" / "afcfc.py"
+        afcfc.write_text(afcfc.read_text() + "\n# an edit\n")
+        for name in ("FJM-v0", "simulate"):
+            after = _probe(src, cache, PROBES[name])
+            rows.append(_row(f"after an edit of `agents/afcfc.py`: {LABELS[name]}", after["phases"]["first step"],
+                             None, "no recompile"))
+            print(f"{rows[-1]['what']}: {rows[-1]['cold_s']:.2f} s", flush=True)
+
+        out = Path(tmp) / "out"
+        cache = Path(tmp) / "cache-reproduce"
+        cold = _command(src, cache, ["-m", "fjm_agents.reproduce", "--out", str(out)])
+        warm = _command(src, cache, ["-m", "fjm_agents.reproduce", "--out", str(out)])
+        rows.append(_row("`fjm-reproduce --out …`", cold, warm, "≤ 30 s cold"))
+        print(f"fjm-reproduce: cold {cold:.1f} s, warm {warm:.1f} s", flush=True)
+        if args.commands:
+            cache = Path(tmp) / "cache-benchmark"
+            bench = ["-m", "fjm_agents.benchmark", "--out", str(Path(tmp) / "bench")]
+            cold = _command(src, cache, bench)
+            warm = _command(src, cache, bench)
+            rows.append(_row("`fjm-benchmark --out …`", cold, warm, ""))
+            print(f"fjm-benchmark: cold {cold:.1f} s, warm {warm:.1f} s", flush=True)
+        if args.suite:
+            cache = Path(tmp) / "cache-suite"
+            suite = ["-m", "pytest", "-q", "-n", "2", "--dist", "loadfile", "-p", "no:cacheprovider"]
+            env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR",)}
+            env["FJM_GYM_CACHE_DIR"] = str(cache)
+            times = []
+            for _ in range(2):
+                start = time.perf_counter()
+                done = subprocess.run([sys.executable, *suite], cwd=ROOT, env=env, capture_output=True, text=True)
+                times.append(time.perf_counter() - start)
+                summary = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else done.stderr[-500:]
+                print(f"test suite: {times[-1]:.0f} s ({summary})", flush=True)
+            rows.append(_row("the README's test line (`pytest -q -n 2 --dist loadfile`)", times[0], times[1],
+                             "≤ 8 min cold, ≤ 5 min warm"))
+    load_after = os.getloadavg()
+    result = {"command": "python benchmarks/bench_compile.py" + (" --commands" if args.commands else "")
+              + (" --suite" if args.suite else ""),
+              "date": datetime.date.today().isoformat(), "machine": _machine(),
+              "load_1min": [round(load_before[0], 2), round(load_after[0], 2)], "rows": rows}
+    if args.no_write:
+        print(json.dumps(result, indent=1))
+        return
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "compile.json").write_text(json.dumps(result, indent=1) + "\n")
+    m = result["machine"]
+    lines = [f"Measured with `{result['command']}` on {result['date']}: {m['cpu']} (LLVM host `{m['llvm_host']}`), "
+             f"{m['cores']} cores, Python {m['python']}, numba {m['numba']}; load average "
+             f"{result['load_1min'][0]} before, {result['load_1min'][1]} after. Cold: an empty kernel cache; warm: "
+             f"the cache the cold run wrote; each in a fresh process.", "",
+             "| what | cold (s) | warm (s) | goal |", "|---|---|---|---|"]
+    for row in rows:
+        warm = "" if row["warm_s"] is None else f"{row['warm_s']:.2f}"
+        lines.append(f"| {row['what']} | {row['cold_s']:.2f} | {warm} | {row['goal']} |")
+    (OUT / "compile.md").write_text("\n".join(lines) + "\n")
+    ESTIMATES.write_text(json.dumps({"command": result["command"], "date": result["date"], "machine": m,
+                                     "kernels": dict(sorted(estimates.items()))}, indent=1) + "\n")
+    print(f"written: {OUT / 'compile.md'}, {OUT / 'compile.json'}, {ESTIMATES}")
+
+
+if __name__ == "__main__":
+    main()
