@@ -249,8 +249,9 @@ def bench_solve_ivp(args: Args) -> None:
 
 # -- 4. what the borrowed views are worth -------------------------------------------------------------
 def bench_views(args: Args) -> None:
-    """The episode runner as it is, beside the same source with its borrowed views
-    (:mod:`fjm_gym._views`) replaced by the plain arrays and slices (both compiled here, uncached)."""
+    """The episode runner as it is (compiled for the RBCFC), beside the same source with its
+    borrowed views (:mod:`fjm_gym._views`) replaced by the plain arrays and slices (compiled here,
+    uncached)."""
     import inspect
     import textwrap
 
@@ -258,17 +259,17 @@ def bench_views(args: Args) -> None:
 
     from fjm_agents import closed_loop
 
-    source = textwrap.dedent(inspect.getsource(closed_loop.run_closed_loop.py_func)).replace("@njit\n", "")
+    source = textwrap.dedent(inspect.getsource(closed_loop._run_closed_loop.py_func)).replace("@njit\n", "")
     plain = "\n".join(line for line in source.splitlines()
                       if not line.lstrip().startswith("dist_terms, ref_terms ="))
     for borrowed, array in (("borrow(work)", "work"), ("borrow(loop.x)", "loop.x"), ("borrow_matrix(noise)", "noise"),
                             ("borrow_row(terms, k)", "terms[k]")):
         plain = plain.replace(borrowed, array)
     assert "borrow(" not in plain and "borrow_" not in plain, "bench_views: the runner changed; update the replacements"
-    namespace = dict(vars(closed_loop))
+    namespace = dict(vars(closed_loop), closed_loop_step=closed_loop.closed_loop_step_for("rbcfc"))
     exec(plain, namespace)
-    kernels = {"borrowed views": numba.njit(nogil=True, error_model="numpy")(closed_loop.run_closed_loop.py_func),
-               "plain arrays": numba.njit(nogil=True, error_model="numpy")(namespace["run_closed_loop"])}
+    kernels = {"borrowed views": closed_loop.closed_loop_kernel("rbcfc"),
+               "plain arrays": numba.njit(nogil=True, error_model="numpy")(namespace["_run_closed_loop"])}
     n = 100_000
     runs = {name: kernel_alone(n, kernel=kernel) for name, kernel in kernels.items()}
     times: dict[str, list[float]] = {name: [] for name in runs}
