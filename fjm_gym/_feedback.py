@@ -6,8 +6,9 @@ our kernels has run for :data:`ANNOUNCE_AFTER` seconds, one line on stderr says 
 process), with the time it took on the project's machine where that is known
 (``compile_estimates.json`` beside this module, written by ``python benchmarks/bench_compile.py``);
 a compile that is expected to take longer than :data:`BAR_AFTER` seconds then shows a progress bar
-of the kernels compiled (tqdm, on stderr, only on a terminal). ``FJM_GYM_QUIET=1`` silences both;
-``fjm-compile`` compiles ahead with a bar of its own (:func:`quiet`).
+of the kernels compiled (tqdm, on stderr, only on a terminal). ``FJM_GYM_QUIET=1`` silences both,
+``FJM_GYM_NOTICE_AFTER`` sets the seconds before the line; ``fjm-compile`` compiles ahead with a bar
+of its own (:func:`quiet`).
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from numba.core import event
 
 __all__ = ["ANNOUNCE_AFTER", "BAR_AFTER", "estimate", "quiet", "observe", "CompileObserver"]
 
-#: Seconds a compile runs before the line on stderr appears.
-ANNOUNCE_AFTER = 1.0
+#: Seconds a compile runs before the line on stderr appears (``FJM_GYM_NOTICE_AFTER`` sets it).
+ANNOUNCE_AFTER = float(os.environ.get("FJM_GYM_NOTICE_AFTER", "") or 1.0)
 #: Expected seconds beyond which the progress bar is shown too.
 BAR_AFTER = 5.0
 _PACKAGES = ("fjm_gym", "fjm_agents")

@@ -69,7 +69,10 @@ print(json.dumps(result))
 """
 
 #: Variables that would send the copy's cache somewhere else than its default location.
-_CACHE_VARIABLES = ("FJM_GYM_CACHE_DIR", "NUMBA_CACHE_DIR", "NUMBA_CACHE_LOCATOR_CLASSES", "NUMBA_DISABLE_JIT")
+_CACHE_VARIABLES = ("FJM_GYM_CACHE_DIR", "NUMBA_CACHE_DIR", "NUMBA_CACHE_LOCATOR_CLASSES", "NUMBA_DISABLE_JIT",
+                    "FJM_GYM_QUIET", "FJM_GYM_NOTICE_AFTER")
+#: The line a process prints while it compiles (fjm_gym._feedback).
+NOTICE = "fjm-gym: compiling kernels for this machine, first run only"
 
 
 def _copy_sources(dest: Path) -> Path:
@@ -87,6 +90,7 @@ def _probe(src: Path, preamble: str = "", step: bool = True, simulate: bool = Fa
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert all(Path(f).is_relative_to(src) for f in result["files"]), result["files"]  # not the checkout
+    result["notices"] = done.stderr.count(NOTICE)
     return result
 
 
@@ -99,14 +103,16 @@ def _close(a, b) -> bool:
 
 def test_editing_a_kernel_in_another_file_recompiles_its_callers(tmp_path):
     src = _copy_sources(tmp_path)
-    first = _probe(src, simulate=True)
+    first = _probe(src, simulate=True, FJM_GYM_NOTICE_AFTER="0")  # the notice at once, however fast the machine
     assert first["packed_step"][1] >= 1 and first["run_closed_loop"][1] >= 1, "nothing was compiled"
+    assert first["notices"] == 1, "a compiling process must say so once on stderr"
     assert _close(first["env"], first["env_derivative"]) and _close(first["simulate"], first["simulate_derivative"])
     cached = list(src.glob("fjm_gym/__pycache__/*.nbi")), list(src.glob("fjm_agents/__pycache__/*.nbi"))
     assert all(cached), "no cache index was written beside the sources"
 
-    again = _probe(src, simulate=True)  # unchanged sources: served from the cache, same numbers
+    again = _probe(src, simulate=True, FJM_GYM_NOTICE_AFTER="0")  # unchanged sources: the cache, same numbers
     assert again["packed_step"] == [1, 0] and again["run_closed_loop"] == [1, 0]
+    assert again["notices"] == 0, "a process that compiles nothing must say nothing"
     assert again["env"] == first["env"] and again["simulate"] == first["simulate"]
 
     # Double the gravity term of the model, in dynamics.py only: the env's step (step_kernel.py)
@@ -140,6 +146,23 @@ def test_an_edit_recompiles_only_the_kernels_that_reach_the_edited_file(tmp_path
         assert edited["env"] == first["env"] and edited["simulate"] == first["simulate"]
 
 
+def test_fjm_compile_fills_the_cache_the_env_then_uses(tmp_path):
+    src = _copy_sources(tmp_path / "src")
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if k not in _CACHE_VARIABLES}
+    env.update(PYTHONPATH=str(src), PYTHONDONTWRITEBYTECODE="1", FJM_GYM_CACHE_DIR=str(cache))
+    command = [sys.executable, "-m", "fjm_agents.compile", "--features", "fjm", "--no-progress"]
+    outputs = []
+    for _ in range(2):
+        done = subprocess.run(command, cwd=src, env=env, capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stderr[-3000:]
+        outputs.append(done.stdout.strip().splitlines()[-1])
+    assert "compiled" in outputs[0] and "cached already" not in outputs[0], outputs
+    assert "every kernel was cached already" in outputs[1], outputs
+    stepped = _probe(src, FJM_GYM_CACHE_DIR=str(cache))
+    assert stepped["packed_step"] == [1, 0] and stepped["notices"] == 0
+
+
 @pytest.mark.parametrize("temp", ["writable", "unusable"])
 def test_no_writable_cache_location_still_imports_and_steps_with_one_warning(tmp_path, temp):
     # We may run as root, for whom no directory is read-only: a path below a regular file is
@@ -170,8 +193,9 @@ def test_no_writable_cache_location_still_imports_and_steps_with_one_warning(tmp
 def test_fjm_gym_cache_dir_holds_the_cache(tmp_path):
     src = _copy_sources(tmp_path / "src")
     cache = tmp_path / "cache"
-    first = _probe(src, step=False, FJM_GYM_CACHE_DIR=str(cache))
+    first = _probe(src, step=False, FJM_GYM_CACHE_DIR=str(cache), FJM_GYM_QUIET="1", FJM_GYM_NOTICE_AFTER="0")
     assert not [w for w in first["warnings"] if "cache" in w.lower()], first["warnings"]
+    assert first["notices"] == 0, "FJM_GYM_QUIET=1 must silence the notice"
     assert list(cache.rglob("*.nbi")), "nothing was cached in FJM_GYM_CACHE_DIR"
     assert not list(src.rglob("*.nbi")), "kernels were cached beside the sources as well"
     again = _probe(src, step=False, FJM_GYM_CACHE_DIR=str(cache))
