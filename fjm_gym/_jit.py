@@ -15,7 +15,7 @@ from numba.extending import overload
 # Before any kernel is decorated: where they are cached, and a freshness stamp covering the
 # sources each kernel may inline or read (numba's own covers only the file defining it).
 from fjm_gym._cache import CACHING, reached_sources
-from fjm_gym import _feedback  # noqa: F401  (registers the line on stderr while kernels compile)
+import fjm_gym._feedback  # noqa: F401  (registers the line on stderr while kernels compile)
 
 __all__ = ["njit", "njit_inline", "njit_parallel", "Kernel", "specialise", "placeholder"]
 
