@@ -4,6 +4,7 @@ with the cache the cold run wrote (warm), each figure from fresh processes.
     python benchmarks/bench_compile.py             # the first-use figures, the edit, fjm-reproduce
     python benchmarks/bench_compile.py --commands  # + fjm-benchmark (the README's main job)
     python benchmarks/bench_compile.py --suite     # + the README's test line, cold and warm
+    python benchmarks/bench_compile.py --variants  # + how the kernels are inlined: compile against speed
 
 Each case runs on a copy of the package sources (``fjm_gym``, ``agents`` as ``fjm_agents``) in a
 temporary directory, with a kernel cache of its own (``FJM_GYM_CACHE_DIR``), so the checkout's
@@ -69,6 +70,32 @@ LABELS = {
     "simulate": "first `simulate` (RBCFC, from `gym.make`)",
     "run_batch": "first `run_batch` (RBCFC, 2 episodes)",
 }
+
+#: ``--variants``: how ``njit_inline`` kernels reach their callers (the line of fjm_gym/_jit.py
+#: that defines it, replaced in the copy), and what each costs at the first run and at every step.
+VARIANTS = {
+    "inlined by LLVM (forceinline; the default)": "njit_inline = _decorator(forceinline=True)",
+    "inlined at numba-IR level (inline='always')": 'njit_inline = _decorator(inline="always")',
+    "not inlined (a call each)": "njit_inline = _decorator()",
+}
+SPEED = """
+import gymnasium as gym, numpy as np
+from fjm_agents import RBCFC
+from fjm_agents.closed_loop import simulate
+env = gym.make("fjm_gym:FJM-v0"); policy = RBCFC(env)
+times = []
+for _ in range(7):
+    t = time.perf_counter(); simulate(policy, env, seed=0, n_steps=100_000); times.append(time.perf_counter() - t)
+phases["simulate 1e5 steps"] = min(times)
+r = gym.make("fjm_gym:FJMResidual-v0").unwrapped; r.reset(seed=0); a = np.zeros(1, np.float32)
+times = []
+for _ in range(5):
+    t = time.perf_counter()
+    for _ in range(2000):
+        if r.step(a)[2]: r.reset()
+    times.append(time.perf_counter() - t)
+phases["residual agent step"] = min(times) / 2000
+"""
 
 HEADER = """
 import json, sys, time
@@ -136,6 +163,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--commands", action="store_true", help="also fjm-benchmark (minutes cold)")
     parser.add_argument("--suite", action="store_true", help="also the README's test line, cold and warm")
+    parser.add_argument("--variants", action="store_true", help="also the inlining variants (minutes)")
     parser.add_argument("--no-write", action="store_true", help="print only; write nothing")
     args = parser.parse_args()
     load_before = os.getloadavg()
@@ -195,11 +223,27 @@ def main() -> None:
                 print(f"test suite: {times[-1]:.0f} s ({summary})", flush=True)
             rows.append(_row("the README's test line (`pytest -q -n 2 --dist loadfile`)", times[0], times[1],
                              "≤ 8 min cold, ≤ 5 min warm"))
+        variants = []
+        if args.variants:
+            jit = (ROOT / "fjm_gym" / "_jit.py").read_text()
+            for name, line in VARIANTS.items():
+                assert jit.count(VARIANTS[next(iter(VARIANTS))]) == 1, "bench_compile: _jit.py changed"
+                vsrc = _copy_sources(Path(tmp) / f"variant-{len(variants)}")
+                (vsrc / "fjm_gym" / "_jit.py").write_text(jit.replace(VARIANTS[next(iter(VARIANTS))], line))
+                cache = Path(tmp) / f"cache-variant-{len(variants)}"
+                residual = _probe(vsrc, cache, PROBES["FJMResidual-v0"])["phases"]["first step"]
+                sim = _probe(vsrc, cache, PROBES["simulate"])["phases"]["first step"]
+                speed = _probe(vsrc, cache, SPEED)["phases"]
+                variants.append({"variant": name, "residual_first_step_s": round(residual, 2),
+                                 "simulate_first_s": round(sim, 2),
+                                 "simulate_1e5_ms": round(1e3 * speed["simulate 1e5 steps"], 2),
+                                 "residual_agent_step_us": round(1e6 * speed["residual agent step"], 2)})
+                print(variants[-1], flush=True)
     load_after = os.getloadavg()
     result = {"command": "python benchmarks/bench_compile.py" + (" --commands" if args.commands else "")
               + (" --suite" if args.suite else ""),
               "date": datetime.date.today().isoformat(), "machine": _machine(),
-              "load_1min": [round(load_before[0], 2), round(load_after[0], 2)], "rows": rows}
+              "load_1min": [round(load_before[0], 2), round(load_after[0], 2)], "rows": rows, "variants": variants}
     if args.no_write:
         print(json.dumps(result, indent=1))
         return
@@ -214,6 +258,13 @@ def main() -> None:
     for row in rows:
         warm = "" if row["warm_s"] is None else f"{row['warm_s']:.2f}"
         lines.append(f"| {row['what']} | {row['cold_s']:.2f} | {warm} | {row['goal']} |")
+    if variants:
+        lines += ["", "How the step's kernels reach their callers (`--variants`; cold: the first run in an empty "
+                  "cache; warm: the fastest of 7 `simulate` calls of 10⁵ steps and of 5 × 2000 FJMResidual-v0 agent "
+                  "steps):", "", "| variant | FJMResidual-v0 first step, cold (s) | first `simulate`, cold (s) | "
+                  "`simulate` 10⁵ steps, warm (ms) | FJMResidual-v0 agent step, warm (µs) |", "|---|---|---|---|---|"]
+        lines += [f"| {v['variant']} | {v['residual_first_step_s']:.1f} | {v['simulate_first_s']:.1f} | "
+                  f"{v['simulate_1e5_ms']:.1f} | {v['residual_agent_step_us']:.2f} |" for v in variants]
     (OUT / "compile.md").write_text("\n".join(lines) + "\n")
     ESTIMATES.write_text(json.dumps({"command": result["command"], "date": result["date"], "machine": m,
                                      "kernels": dict(sorted(estimates.items()))}, indent=1) + "\n")
