@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from fjm_gym.dynamics import time_terms_width
-from fjm_gym.env import FJMEnv, action_to_float
+from fjm_gym.env import FJMEnv, action_to_float, check_seed
 from fjm_agents.records import RESIDUAL_CONSTANTS_DTYPE, RESIDUAL_EPISODE_DTYPE, copy_records
 from fjm_agents.residual_channels import CHANNEL_NONE
 from fjm_agents.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_agent_step
@@ -373,6 +373,7 @@ class FJMResidualEnv(gym.Env):
 
     # -- Gymnasium API --------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        seed = check_seed(seed)  # FJM-v0's rule, before anything is drawn
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(f"options must be a dict (keys {list(RESET_OPTIONS)}) or None, got {options!r}")
         options = dict(options or {})

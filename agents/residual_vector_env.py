@@ -291,8 +291,8 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         return self._copies[0].action_every
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        """Reset all copies (or those of ``options["reset_mask"]``); ``seed``: None, an int (copy
-        ``i`` gets ``seed + i``) or one seed per copy. Other ``options`` (FJMResidual-v0's
+        """Reset all copies (or those of ``options["reset_mask"]``); ``seed``: None, an int >= 0
+        (copy ``i`` gets ``seed + i``) or one seed per copy (:func:`fjm_gym.vector_env.copy_seeds`). Other ``options`` (FJMResidual-v0's
         ``x0``, ``x0_spread``, ``start_time``) are passed to every copy reset."""
         seeds = copy_seeds(seed, self.num_envs)
         if options is not None and not isinstance(options, Mapping):

@@ -24,7 +24,7 @@ from fjm_gym.step_kernel import (
     packed_step,
 )
 
-__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array"]
+__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array", "check_seed"]
 
 #: Observation bounds of ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾``; a reference exceeding them is refused.
 REFERENCE_BOUND = np.array([1e2, 1e3, 1e4, 1e5, 1e6])
@@ -59,6 +59,21 @@ def _real_array(value: Any, name: str, shape_hint: str) -> np.ndarray:
     if kind not in "fiu":
         raise TypeError(f"{what}, got {value!r} (dtype {raw.dtype})")
     return raw.astype(np.float64, copy=False)
+
+
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """A reset's ``seed`` as Gymnasium takes it: None or an int >= 0 (a NumPy integer is taken
+    as the same int); ``TypeError`` for anything else (a bool, a float, a string, bytes, a
+    container), ``ValueError`` for a negative int, naming ``name``. Gymnasium's own check
+    (:func:`gymnasium.utils.seeding.np_random`) takes ``True`` as the seed 1 and raises its own
+    ``gymnasium.error.Error`` otherwise; every reset of the package's envs checks here first."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"{name} must be None or an int >= 0, got {seed!r} ({type(seed).__name__})")
+    if seed < 0:
+        raise ValueError(f"{name} must be None or an int >= 0, got {seed!r}")
+    return int(seed)
 
 
 def action_to_float(action: Any) -> float:
@@ -355,7 +370,7 @@ class FJMEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(f"options must be a dict (keys 'x0', 'x0_spread') or None, got {options!r}")
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
         self._noise_tail = None  # draw_noise() starts the stream anew
         options = {} if options is None else dict(options)
         unknown = set(options) - {"x0", "x0_spread"}

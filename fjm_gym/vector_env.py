@@ -24,7 +24,7 @@ from fjm_gym.disturbances import disturbance_state_part, is_random_disturbance, 
 from fjm_gym.dynamics import (
     P_I, P_J, fill_time_terms, step_time_terms, time_terms_width,
 )
-from fjm_gym.env import FJMEnv, actions_to_array
+from fjm_gym.env import FJMEnv, actions_to_array, check_seed
 from fjm_gym.params import FJMParams
 from fjm_gym.records import VECTOR_CONSTANTS, VECTOR_COPY, VECTOR_INFO
 from fjm_gym.references import is_random_reference
@@ -289,17 +289,28 @@ _step_serial, _step_parallel = serial_and_parallel(_step_copies)
 
 
 def copy_seeds(seed: Any, num_envs: int) -> list:
-    """The seeds of ``num_envs`` copies from a vector env's ``reset(seed=...)``: None (none), an
-    int ``s`` (copy ``i`` gets ``s + i``, as :class:`gymnasium.vector.SyncVectorEnv`) or a list of
-    one seed per copy; ``ValueError`` for a list of another length."""
+    """The seeds of ``num_envs`` copies from a vector env's ``reset(seed=...)``, each by FJM-v0's
+    rule (:func:`fjm_gym.env.check_seed`: None or an int >= 0): None (none), an int ``s`` (copy
+    ``i`` gets ``s + i``, as :class:`gymnasium.vector.SyncVectorEnv`), or a list, tuple or 1-D
+    integer array of one seed per copy (each None or an int >= 0). ``TypeError`` for anything
+    else (a float, bytes, a string, a dict, a set, an array of floats), ``ValueError`` for a
+    negative seed or a sequence of another length, naming ``seed``."""
     if seed is None:
         return [None] * num_envs
-    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-        return [int(seed) + i for i in range(num_envs)]
-    seeds = list(seed)
-    if len(seeds) != num_envs:
-        raise ValueError(f"seed must be None, an int or a list of {num_envs} seeds, got {len(seeds)} seeds")
-    return seeds
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+        first = check_seed(seed)
+        return [first + i for i in range(num_envs)]
+    what = (f"seed must be None, an int >= 0 (copy i gets seed + i) or a list, tuple or 1-D integer array of "
+            f"{num_envs} seeds (each None or an int >= 0)")
+    if isinstance(seed, np.ndarray):
+        if seed.ndim != 1 or seed.dtype.kind not in "iuO":
+            raise TypeError(f"{what}, got an array of shape {seed.shape} and dtype {seed.dtype}")
+        seed = seed.tolist()
+    if not isinstance(seed, (list, tuple)):
+        raise TypeError(f"{what}, got {seed!r} ({type(seed).__name__})")
+    if len(seed) != num_envs:
+        raise ValueError(f"{what}, got {len(seed)} seeds")
+    return [check_seed(s, f"seed[{i}]") for i, s in enumerate(seed)]
 
 
 def check_vector_arguments(name: str, num_envs: Any, max_episode_steps: Any, parallel: Any, render_mode: Any) -> None:
@@ -622,9 +633,9 @@ class FJMVectorEnv(NativeVectorEnv):
         return infos
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        """Reset all copies (or those of ``options["reset_mask"]``); ``seed``: None, an int
-        (copy ``i`` gets ``seed + i``) or a list of one seed per copy. Other ``options`` are
-        FJM-v0's (``x0``, ``x0_spread``), for this reset of every copy reset."""
+        """Reset all copies (or those of ``options["reset_mask"]``); ``seed``: None, an int >= 0
+        (copy ``i`` gets ``seed + i``) or one seed per copy (:func:`copy_seeds`). Other
+        ``options`` are FJM-v0's (``x0``, ``x0_spread``), for this reset of every copy reset."""
         seeds = copy_seeds(seed, self.num_envs)
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(f"options must be a dict (keys 'reset_mask', 'x0', 'x0_spread') or None, got {options!r}")
