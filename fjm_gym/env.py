@@ -227,7 +227,9 @@ class FJMEnv(gym.Env):
     ``nominal_params``, ``disturbance``, ``d2_reading``, ``reference``, ``noise_std``, ``dt``,
     ``substeps``, ``x0``, ``x0_spread``, ``u_max``, ``effort_weight``, ``load_mass_ratio``,
     ``param_spread``, ``state_bound``); an unknown keyword, scenario or spec key, or a value out
-    of range (``substeps`` ≤ 10 000, at most 1000 terms in a spec) raises ``ValueError``, a value of
+    of range (``substeps`` ≤ 10 000, an RK4 step ``dt/substeps`` that does not resolve the true
+    plant's fastest mode, :data:`fjm_gym.scenarios.MAX_STEP_OMEGA`, at most 1000 terms in a spec)
+    raises ``ValueError``, a value of
     the wrong type (a bool or a string for a number) ``TypeError``, naming the argument. ``render_mode`` is ``"rgb_array"`` (400×400×3 uint8 frames: the link red, the
     reference green, the motor disc with a mark at θ) or ``"human"``; pygame (the ``render``
     extra) is imported only when rendering. Frames follow simulated time: a ``"human"`` window

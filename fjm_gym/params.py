@@ -44,6 +44,20 @@ class FJMParams:
         """Return ``[M, g, L, K, I, J]`` as float64, the layout the compiled kernels read."""
         return np.array([self.M, self.g, self.L, self.K, self.I, self.J], dtype=np.float64)
 
+    def fastest_mode(self) -> float:
+        """The angular frequency ω (rad/s) of the plant's fastest mode: the largest ``|λ|`` of the
+        4×4 system matrix of eq. (1) linearised at the origin (no torque, no disturbance),
+
+        ``q̈ = (−(K + MgL) q + K θ)/I``, ``θ̈ = (K q − K θ)/J``,
+
+        whose eigenvalues are two pairs ``±iω`` (the link and motor inertias on the spring; the
+        gravity term ``MgL cos q`` is at its stiffest at ``q = 0``). The integrator's step must
+        resolve it (:data:`fjm_gym.scenarios.MAX_STEP_OMEGA`)."""
+        mgl = self.M * self.g * self.L
+        a = np.array([[0.0, 1.0, 0.0, 0.0], [-(self.K + mgl) / self.I, 0.0, self.K / self.I, 0.0],
+                      [0.0, 0.0, 0.0, 1.0], [self.K / self.J, 0.0, -self.K / self.J, 0.0]])
+        return float(np.max(np.abs(np.linalg.eigvals(a))))
+
     def replace(self, **changes: float) -> "FJMParams":
         """Copy with some fields changed (validated)."""
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}

@@ -24,7 +24,8 @@ from fjm_gym.params import PAPER_PARAMS, FJMParams
 from fjm_gym.references import compile_reference, draw_random_reference, is_random_reference
 from fjm_gym.sensors import check_counts, check_measure
 
-__all__ = ["FJMConfig", "SCENARIOS", "MAX_SUBSTEPS", "make_config", "scenario_names"]
+__all__ = ["FJMConfig", "SCENARIOS", "MAX_SUBSTEPS", "MAX_STEP_OMEGA", "RK4_STABILITY_BOUND", "make_config",
+           "scenario_names"]
 
 
 def _finite(value: Any) -> bool:
@@ -57,6 +58,10 @@ class FJMConfig:
     :param motor_encoder_counts: the same for the motor angle ``θ``.
     :param dt: control period (s); the paper's gains need ``dt ≤ 1.25e-4`` (reading note 14).
     :param substeps: RK4 sub-steps per control period (torque held), 1 … :data:`MAX_SUBSTEPS`.
+        The RK4 step ``h = dt/substeps`` must resolve the true plant's fastest mode ω
+        (:meth:`FJMParams.fastest_mode`; with ``load_mass_ratio`` or ``param_spread`` the fastest
+        over the range drawn): ``h·ω ≤`` :data:`MAX_STEP_OMEGA`, else ``ValueError`` naming the
+        smallest ``substeps`` that does.
     :param x0: initial true state ``[q, q̇, θ, θ̇]``.
     :param x0_spread: half-width of a uniform perturbation of ``x0`` drawn at every reset.
     :param u_max: torque (N·m) that the action 1.0 stands for; the action is clipped to [-1, 1],
@@ -149,6 +154,7 @@ class FJMConfig:
             if not (0 < lo <= hi and math.isfinite(hi)):
                 raise ValueError(what)
             set_("load_mass_ratio", (lo, hi))
+        self._check_integrator()
         # Validate the disturbance and reference now, so a bad spec fails at construction.
         if is_random_disturbance(self.disturbance):
             check_random_disturbance(self.disturbance)
@@ -158,6 +164,38 @@ class FJMConfig:
             draw_random_reference(self.reference, np.random.default_rng(0))
         else:
             compile_reference(self.reference)
+
+    def stiffest_params(self) -> FJMParams:
+        """The true plant with the fastest mode (:meth:`FJMParams.fastest_mode`) an episode can
+        have: ``params``, or with ``load_mass_ratio`` / ``param_spread`` the corner of the range
+        drawn at reset where ω is largest (ω grows with K, M and L and falls with I and J; the
+        load ratio scales M and I together, which leaves the gravity term ``MgL/I`` and scales
+        ``K/I``, so its low end)."""
+        p = self.params
+        ratio = self.load_mass_ratio[0] if self.load_mass_ratio is not None else 1.0
+        s = self.param_spread
+        return p.replace(M=p.M * ratio * (1 + s), L=p.L * (1 + s), K=p.K * (1 + s), I=p.I * ratio * (1 - s),
+                         J=p.J * (1 - s))
+
+    def _check_integrator(self) -> None:
+        """Refuse an RK4 step that does not resolve the true plant's fastest mode (:data:`MAX_STEP_OMEGA`)."""
+        random = self.load_mass_ratio is not None or self.param_spread > 0
+        omega = (self.stiffest_params() if random else self.params).fastest_mode()
+        h = self.dt / self.substeps
+        if h * omega <= MAX_STEP_OMEGA:
+            return
+        where = ("the true plant's fastest mode over the range drawn at reset (load_mass_ratio, param_spread)"
+                 if random else "the true plant's fastest mode")
+        need = math.ceil(self.dt * omega / MAX_STEP_OMEGA)
+        need += self.dt / need * omega > MAX_STEP_OMEGA  # (rounding)
+        fix = (f"use substeps >= {need} (or a smaller dt)" if need <= MAX_SUBSTEPS else
+               f"use dt <= {MAX_SUBSTEPS * MAX_STEP_OMEGA / omega:.4g} s (substeps >= {need} is beyond {MAX_SUBSTEPS})")
+        raise ValueError(
+            f"substeps={self.substeps} with dt={self.dt:g} s makes the RK4 step h={h:.4g} s, but {where} "
+            f"(eq. (1) linearised at the origin: ω={omega:.4g} rad/s, {omega / (2 * math.pi):.4g} Hz) needs "
+            f"h <= {MAX_STEP_OMEGA / omega:.4g} s (h·ω <= {MAX_STEP_OMEGA:g}: RK4 is stable up to h·ω = 2√2 ≈ "
+            f"{RK4_STABILITY_BOUND:.3g}, but damps the mode more and more on the way, fjm_gym.scenarios.MAX_STEP_OMEGA): "
+            f"{fix}")
 
     @staticmethod
     def _vector(name: str, value: Any, nonneg: bool, broadcast: bool = True) -> np.ndarray:
@@ -194,6 +232,19 @@ class FJMConfig:
 #: Upper bound of ``substeps``: one control step then costs up to 10⁴ RK4 steps (about a
 #: millisecond), and the vector env's per-step tables grow with it.
 MAX_SUBSTEPS = 10_000
+
+#: RK4's stability bound on the imaginary axis, where the plant's modes lie (eq. (1) is
+#: undamped): ``|R(iy)| ≤ 1`` for ``y = h·ω ≤ 2√2`` (on the negative real axis the bound is 2.785).
+RK4_STABILITY_BOUND = 2.0 * math.sqrt(2.0)
+
+#: Largest ``h·ω`` accepted, ``h = dt/substeps`` the RK4 step and ω the true plant's fastest
+#: mode (:meth:`FJMParams.fastest_mode`): 1, a margin of 2.8 below :data:`RK4_STABILITY_BOUND`.
+#: Near the bound RK4 is stable but does not integrate the plant: at ``h·ω = 2`` it removes 25 %
+#: of the mode's amplitude per step, at √2 4.3 %; at 1 it removes 0.61 % and lags its phase by
+#: 0.56 % per step (≥ 2π ≈ 6.3 steps per period), and the margin also covers damping that the
+#: undamped linearisation leaves out (velocity-dependent disturbance terms: RK4's bound on the real
+#: axis is as large). The paper's plant at 10 kHz has ``h·ω = 0.01``.
+MAX_STEP_OMEGA = 1.0
 
 #: Scenario name -> fields that differ from :class:`FJMConfig`'s defaults.
 SCENARIOS: dict[str, dict[str, Any]] = {
