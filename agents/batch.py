@@ -27,10 +27,12 @@ pickling or per-process JIT loading, which a process pool would.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import threading
 import time
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -42,8 +44,10 @@ import numpy as np
 from fjm_agents import POLICIES, make_policy
 from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
+from fjm_agents.policy import param_differences
 from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_constants, new_signals
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE
+from fjm_agents.sampling import ModelMismatchWarning, true_plant_radius
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
 
@@ -259,9 +263,65 @@ def _setup(ep: Episode) -> tuple[FJMEnv, Any]:
     return env, policy
 
 
+# -- the controller against its env (fjm_agents.policy.ReferencePolicy.check_env) ------------------
+
+#: Controller keywords that can make a controller built from its env not fit it.
+_LOOP_KEYWORDS = frozenset({"dt", "u_max", "measure"})
+
+
+def _check_controllers(episodes: Sequence[Episode]) -> None:
+    """Build, before any episode runs, the controllers of the episodes whose ``controller_kwargs``
+    override ``dt``, ``u_max`` or ``measure``: a controller built from its env with another one
+    raises its ``ValueError`` here (:meth:`fjm_agents.policy.ReferencePolicy.check_env`), not
+    from a worker thread after the other episodes ran."""
+    seen = set()
+    for ep in episodes:
+        if ep.controller == "none" or not _LOOP_KEYWORDS & set(ep.controller_kwargs):
+            continue
+        key = (ep.controller, _freeze(ep.controller_kwargs), ep.scenario, _freeze(ep.config))
+        if key not in seen:
+            seen.add(key)
+            _setup(ep)
+
+
+@functools.lru_cache(maxsize=4096)
+def _true_plant_radius(policy: Any, params: Any) -> float:
+    """:func:`fjm_agents.sampling.true_plant_radius` of a shared controller on an episode's true plant."""
+    return true_plant_radius(policy, params)
+
+
+def _unstable_true_plant(policy: Any, env: FJMEnv) -> tuple[float, Any, Any] | None:
+    """``(radius, nominal, true params)`` when ``policy``'s sampled loop with ``env``'s true plant of
+    this episode has a spectral radius ≥ 1 and that plant is not the controller's model, else None."""
+    params = env.true_params
+    if policy.kind == "none" or policy.env_check == "ignore" or params == policy.nominal:
+        return None
+    radius = _true_plant_radius(policy, params)
+    return (radius, policy.nominal, params) if radius >= 1.0 else None
+
+
+def _warn_true_plants(episodes: Sequence[Episode], results: Sequence[Any]) -> None:
+    """One :class:`fjm_agents.sampling.ModelMismatchWarning` for the episodes whose true plant their
+    controller's loop cannot hold (a sweep would otherwise repeat it for every such point)."""
+    bad = [i for i, r in enumerate(results) if r[2] is not None]
+    if not bad:
+        return
+    first = bad[0]
+    ep = episodes[first]
+    radius, nominal, params = results[first][2]
+    warnings.warn(
+        f"in {len(bad)} of {len(episodes)} episodes the controller's sampled closed loop with the episode's true "
+        f"plant is unstable (spectral radius >= 1, linearised at the origin): they are expected to diverge, because "
+        f"the controller's nominal model differs from the true plant (the env's nominal_params from its params) "
+        f"beyond what its gains tolerate, not because of the integrator. The first, episode {first} ({ep.controller}, seed {ep.seed}): "
+        f"radius {radius:.6g}, {param_differences(nominal, params, 'nominal', 'true')}. "
+        f"controller_kwargs env_check='ignore' skips this check.", ModelMismatchWarning, stacklevel=3)
+
+
 def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefinitions):
     env, policy = _setup(ep)
     env.reset(seed=ep.seed)
+    unstable = _unstable_true_plant(policy, env)
     ki = env.kernel_inputs()
     noisy = bool(np.any(ki["noise_std"] > 0))
     noise = env.draw_noise(n_steps + 1) if noisy else _NO_NOISE
@@ -297,7 +357,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
         # (j·record_every)·dt as before, into the block
         t = np.multiply(np.arange(0, m * record_every, record_every), ki["dt"], out=rec_t)
         trajectory = {"t": t, "x": rec_x, "y_d": rec_yd, "d": rec_d, "u": rec_u}
-    return metrics, trajectory
+    return metrics, trajectory, unstable
 
 
 def default_workers() -> int:
@@ -319,6 +379,12 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
     :param workers: threads (default: all cores of this process); 1 runs in the calling thread.
     :param progress: True for a tqdm bar, or a function called with 1 after each episode.
     :param definitions: the metric windows (:class:`fjm_agents.metrics.MetricDefinitions`).
+
+    Each controller is built from its episode's env and ``controller_kwargs`` and checked against
+    it (:meth:`fjm_agents.policy.ReferencePolicy.check_env`): a ``dt``, ``u_max`` or ``measure``
+    in ``controller_kwargs`` other than the env's is a ``ValueError`` before any episode runs
+    (unless they hold ``env_check="warn"``), and the episodes whose true plant their controller's
+    loop cannot hold get one :class:`fjm_agents.sampling.ModelMismatchWarning` at the end.
     """
     episodes = list(episodes)
     for ep in episodes:
@@ -332,6 +398,7 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be None or an integer >= 1, got {workers!r}")
     n_steps, record_every = int(n_steps), int(record_every)
+    _check_controllers(episodes)
     bar = None
     if progress is True:
         from tqdm.auto import tqdm
@@ -360,6 +427,7 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
+    _warn_true_plants(episodes, results)
     # the metrics records as float64 rows (METRICS_DTYPE's fields are float64, in METRICS order); not
     # np.concatenate of the records, which takes 26 µs per call for a structured dtype
     table = np.array([r[0].view(np.float64) for r in results]).reshape(len(episodes), len(METRICS))

@@ -296,7 +296,11 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
              options: dict | None = None) -> Trajectory:
     """Reset ``env`` with ``seed`` and run ``policy`` on it for ``n_steps`` in compiled code.
 
-    :param policy: a reference policy built for this env.
+    :param policy: a reference policy built for this env: checked first
+        (:meth:`fjm_agents.policy.ReferencePolicy.check_env`: another ``dt``, ``u_max`` or
+        ``measure`` is a ``ValueError`` unless it was built with ``env_check="warn"``; after the
+        reset, a true plant its loop cannot hold is a
+        :class:`fjm_agents.sampling.ModelMismatchWarning`).
     :param env: an FJM-v0 env (``gym.make`` or :class:`fjm_gym.env.FJMEnv`); its RNG is used as
         ``env.step`` would use it.
     :param seed: reset seed.
@@ -316,7 +320,9 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     if not hasattr(base, "kernel_inputs"):
         raise TypeError(f"env must be an FJM-v0 environment (or a wrapper of one), got {type(base).__name__}")
     n_steps = int(n_steps)
+    policy.check_env(base, true_plant=False, stacklevel=2)  # before the reset changes anything
     base.reset(seed=seed, options=options)
+    policy.check_true_plant(base, stacklevel=2)  # this episode's true plant, drawn by the reset
     k = base.kernel_inputs()
     noise = np.ascontiguousarray(base.draw_noise(n_steps + 1))
     loop = new_closed_loop(k["plant"], k["act"], k["x"])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -15,7 +16,10 @@ from fjm_gym._jit import njit_inline
 from fjm_gym.params import PAPER_PARAMS, FJMParams
 from fjm_gym.sensors import check_measure, observation_size
 
-__all__ = ["ReferencePolicy", "ControllerDivergedError"]
+__all__ = ["ReferencePolicy", "ControllerDivergedError", "EnvMismatchWarning", "ENV_CHECKS"]
+
+#: Values of a controller's ``env_check`` argument (:meth:`ReferencePolicy.check_env`).
+ENV_CHECKS = ("error", "warn", "ignore")
 
 OBS_SIZE = 9  # FJM-v0 observation: measured [q, q̇, θ, θ̇] then y_d … y_d⁽⁴⁾ (encoders: [q, θ, y_d …], 7)
 
@@ -41,6 +45,18 @@ def act_rows(act, states, c, obs, u_max, actions):
 
 class ControllerDivergedError(RuntimeError):
     """A reference controller's torque became non-finite from a finite observation."""
+
+
+class EnvMismatchWarning(UserWarning):
+    """A reference controller runs on an env it was not built for (:meth:`ReferencePolicy.check_env`):
+    another control period, torque scale or measurement (with ``env_check="warn"``), or a nominal
+    model that differs from the env's and was not given explicitly."""
+
+
+def param_differences(a: FJMParams, b: FJMParams, a_name: str, b_name: str) -> str:
+    """The fields in which ``a`` and ``b`` differ, as ``K 5 (a_name) vs 0.05 (b_name)``."""
+    return ", ".join(f"{f} {getattr(a, f):g} ({a_name}) vs {getattr(b, f):g} ({b_name})"
+                     for f in ("M", "g", "L", "K", "I", "J") if getattr(a, f) != getattr(b, f))
 
 
 class ReferencePolicy:
@@ -69,6 +85,13 @@ class ReferencePolicy:
         (:func:`fjm_agents.sampling.sampling_limit`, 1.25e-4 s for the RBCFC's Section 5 gains):
         ``"warn"`` (default: a :class:`fjm_agents.sampling.SamplingWarning`), ``"error"``
         (``ValueError``) or ``"ignore"``.
+    :param env_check: what to do when the controller meets an env it was not built for
+        (:meth:`check_env`: at construction with an env and an override, and in every runner,
+        :func:`fjm_agents.closed_loop.simulate`, :func:`fjm_agents.batch.run_batch`,
+        FJMResidual-v0 and its vector env): ``"error"`` (default: a ``ValueError`` for another
+        ``dt``, ``u_max`` or ``measure``; an :class:`EnvMismatchWarning` for another nominal model
+        that was not given explicitly), ``"warn"`` (warnings only: a mismatch studied on purpose)
+        or ``"ignore"`` (no check).
 
     One controller drives one environment per row of the observation batch. To drive several
     separate environments with one controller object, keep one state per environment as
@@ -98,7 +121,7 @@ class ReferencePolicy:
 
     def __init__(self, env: Any = None, *, nominal: FJMParams | dict | None = None,
                  dt: float | None = None, u_max: float | None = None, measure: str | None = None,
-                 observer: str | None = None, sampling_check: str = "warn") -> None:
+                 observer: str | None = None, sampling_check: str = "warn", env_check: str = "error") -> None:
         base = getattr(env, "unwrapped", env) if env is not None else None
         if base is not None and not all(hasattr(base, a) for a in ("nominal_params", "dt", "u_max")):
             raise TypeError(f"env must be an FJM-v0 environment (or a wrapper of one), got {type(base).__name__}")
@@ -107,6 +130,13 @@ class ReferencePolicy:
         if not isinstance(sampling_check, str) or sampling_check not in SAMPLING_CHECKS:
             raise ValueError(f"sampling_check must be one of {SAMPLING_CHECKS}, got {sampling_check!r}")
         self.sampling_check = sampling_check
+        if not isinstance(env_check, str) or env_check not in ENV_CHECKS:
+            raise ValueError(f"env_check must be one of {ENV_CHECKS}, got {env_check!r}")
+        self.env_check = env_check
+        #: Where the nominal model came from: ``"nominal="`` (given), ``"env"`` (the env it was
+        #: built from) or ``"default"`` (the paper's, built without an env); :meth:`check_env`
+        #: compares it with an env's only when it was not given.
+        self.nominal_source = "nominal=" if nominal is not None else ("env" if base is not None else "default")
         self.nominal: FJMParams = (
             FJMParams.coerce(nominal, "nominal") if nominal is not None
             else (base.nominal_params if base is not None else PAPER_PARAMS)
@@ -122,6 +152,8 @@ class ReferencePolicy:
         #: (each controller fills its nested record, e.g. ``constants["rbcfc"]["k1"]``).
         self.constants: np.ndarray = new_constants()
         self._state: np.ndarray | None = None
+        if base is not None:  # an override of dt, u_max or measure that does not fit this env
+            self.check_env(base, true_plant=False, stacklevel=4)  # the caller of RBCFC(env, ...)
 
     def __copy__(self) -> ReferencePolicy:
         """An independent controller in the same state, as :func:`copy.deepcopy` makes: a shallow
@@ -147,12 +179,126 @@ class ReferencePolicy:
                              f"{name} has no observer (observer must be None, got {observer!r}); RBCFC(env, "
                              f"observer='eso' or 'kalman') is the output-feedback controller")
         if self.measure == "encoders" and observer is None:
-            fix = (f"pass observer= one of {self.observers}" if self.observers else
-                   f"{name} has no observer: use RBCFC(env, observer='eso' or 'kalman'), or measure='full'")
-            raise ValueError(f"{name} needs q̇ and θ̇, but measure='encoders' measures only the link and motor angles: "
-                             f"{fix}")
+            raise ValueError(self._needs_full_state())
         self.observer = observer
         self.observation_size = observation_size(self.measure)
+
+    def _needs_full_state(self) -> str:
+        """Why a full-state controller cannot run on encoder angles, and what to use instead."""
+        name = type(self).__name__
+        fix = (f"pass observer= one of {self.observers}" if self.observers else
+               f"{name} has no observer: use RBCFC(env, observer='eso' or 'kalman'), or measure='full'")
+        return f"{name} needs q̇ and θ̇, but measure='encoders' measures only the link and motor angles: {fix}"
+
+    def _measure_mismatch(self, measure: str, of: str = "the env measures") -> str:
+        """The mismatch of this controller's ``measure`` with an env's (or an observation's, ``of``) ``measure``."""
+        name = type(self).__name__
+        what = (f"{name} was built for measure={self.measure!r} ({self.observation_size} observation entries), but "
+                f"{of} {measure!r} ({observation_size(measure)} entries)")
+        if self.observer is None:
+            return f"{what}: {self._needs_full_state()}"
+        return (f"{what}: build it from this env ({name}(env, observer={self.observer!r}) runs its observer on the "
+                f"angles of either measurement)")
+
+    # -- the controller against the env it runs on ---------------------------------------------------
+    def _loop_mismatches(self, base: Any) -> list[str]:
+        """What of the loop this controller was built for differs in env ``base``: the control period,
+        the torque of the action 1.0 and the measurement (each naming both values)."""
+        name = type(self).__name__
+        found = []
+        if not math.isclose(self.dt, base.dt, rel_tol=1e-9):
+            found.append(f"{name} was built for dt={self.dt:g} s, but the env's control period is dt={base.dt:g} s: "
+                         f"its discrete-time parts (command filters, observers, its sampling check) are for its own "
+                         f"period, so its model of the loop is wrong")
+        if not math.isclose(self.u_max, base.u_max, rel_tol=1e-9):
+            found.append(f"{name} was built for u_max={self.u_max:g} N·m, but the env's action 1.0 is "
+                         f"u_max={base.u_max:g} N·m: every torque it commands would be applied "
+                         f"×{base.u_max / self.u_max:.4g}, while it limits to and computes with its own u_max")
+        measure = getattr(getattr(base, "config", None), "measure", "full")
+        if measure != self.measure:
+            found.append(self._measure_mismatch(measure))
+        return found
+
+    def _nominal_mismatch(self, base: Any) -> list[str]:
+        """The nominal model's difference from env ``base``'s, when it was not given explicitly."""
+        env_nominal = getattr(base, "nominal_params", None)
+        if self.nominal_source == "nominal=" or env_nominal is None or env_nominal == self.nominal:
+            return []
+        name = type(self).__name__
+        source = ("the one of the env it was built from" if self.nominal_source == "env"
+                  else "the paper's: it was built without an env")
+        return [f"{name}'s nominal model ({source}) differs from the env's nominal_params: "
+                f"{param_differences(self.nominal, env_nominal, 'controller', 'env')}. It controls this env as if "
+                f"its plant were that model: build it from this env, or pass nominal= to run a model mismatch on "
+                f"purpose (an explicit nominal= is not checked)"]
+
+    def check_env(self, env: Any, *, true_plant: bool = True, stacklevel: int = 1) -> None:
+        """Check that this controller was built for ``env`` (an FJM-v0 env or a wrapper of one);
+        every runner calls it, and a Python loop of ``env.step(policy.predict(obs))`` can.
+
+        What is compared, and why each is refused or only warned of (with ``env_check="error"``,
+        the default):
+
+        * ``dt`` (refused): the controller's discrete-time parts (command filters, compensation,
+          RESOs, observers) are exact for its own period and its sampling check was made for it;
+          on another period its model of the loop is wrong (an RBCFC built for 1e-4 s on a 5e-5 s
+          env has 3× the error; on 1.3e-4 s it diverges).
+        * ``u_max`` (refused): the controller returns ``u/u_max`` with its own ``u_max``, the env
+          applies ``action·u_max`` with its own: every torque is scaled by their ratio, while the
+          controller limits to, and feeds its observers with, its own.
+        * ``measure`` (refused): a full-state controller on encoder angles has no velocities (its
+          torque is not finite at the first step), a controller built for encoders reads an
+          observation of another layout; :meth:`predict` refuses the same pairing.
+        * the nominal model (warned of, :class:`EnvMismatchWarning`): compared with the env's
+          ``nominal_params`` only when the controller was not given ``nominal=``, i.e. when it
+          took its model from an env or the paper's default. A controller with a model other than
+          the plant's is a legitimate robustness study, but only when asked for: ``nominal=``
+          asks for it (and is not checked), as does an env whose ``nominal_params`` differ from its
+          ``params`` (then the controller built from it has that nominal model, and the env's
+          true plant is checked instead, below).
+        * ``true_plant`` (warned of, :class:`fjm_agents.sampling.ModelMismatchWarning`, when the
+          loop fits): the controller's sampled closed loop with the env's *true* plant of the
+          current episode, linearised at the origin (:func:`fjm_agents.sampling.true_plant_radius`),
+          is unstable although its nominal model differs from the true plant only by the env's
+          configuration: that episode is expected to diverge (the model mismatch asked for is
+          beyond what the gains tolerate), which a run's ``diverged`` alone does not tell apart
+          from a numerical fault.
+
+        With ``env_check="warn"`` every mismatch is an :class:`EnvMismatchWarning` (the run goes
+        ahead: for studying the mismatch on purpose), with ``"ignore"`` nothing is checked.
+
+        :param env: the env (FJM-v0, a wrapper of one, or an object with its ``dt``, ``u_max``,
+            ``nominal_params``, ``config.measure`` and ``true_params``).
+        :param true_plant: also check the env's current true plant (after its reset).
+        :param stacklevel: the warnings' stack level, counted from the caller of this method.
+        :raises ValueError: another ``dt``, ``u_max`` or ``measure``, naming each with both values.
+        """
+        if self.env_check == "ignore":
+            return
+        base = getattr(env, "unwrapped", env)
+        loop = self._loop_mismatches(base)
+        if loop and self.env_check == "error":
+            raise ValueError("; ".join(loop) + f". Build the controller from this env ({type(self).__name__}(env)), "
+                                               f"or pass env_check='warn' to run it anyway")
+        for message in (loop if self.env_check == "warn" else []) + self._nominal_mismatch(base):
+            warnings.warn(message, EnvMismatchWarning, stacklevel=stacklevel + 1)
+        if true_plant and not loop:
+            self.check_true_plant(base, stacklevel=stacklevel + 1)
+
+    def check_true_plant(self, env: Any, *, stacklevel: int = 1) -> bool:
+        """The ``true_plant`` part of :meth:`check_env` alone (for a runner that checks the rest
+        before the env's reset draws its true plant): a
+        :class:`fjm_agents.sampling.ModelMismatchWarning` if this controller's sampled closed loop
+        with ``env``'s current true plant is unstable at the origin. Nothing with
+        ``env_check="ignore"``, with the true plant equal to the nominal model (the sampling check
+        covers that) or with another ``dt``, ``u_max`` or ``measure``. Returns whether it warned."""
+        base = getattr(env, "unwrapped", env)
+        params = getattr(base, "true_params", None)
+        if self.env_check == "ignore" or params is None or params == self.nominal or self._loop_mismatches(base):
+            return False
+        from fjm_agents.sampling import check_true_plant
+
+        return check_true_plant(self, params, stacklevel=stacklevel + 1) >= 1.0
 
     @staticmethod
     def _check_positive(**values: float) -> None:
@@ -196,8 +342,11 @@ class ReferencePolicy:
         single = obs.ndim == 1
         m = self.observation_size
         if obs.shape[-1:] != (m,) or obs.ndim > 2:
+            other = "encoders" if self.measure == "full" else "full"
+            why = f": {self._measure_mismatch(other, 'this observation is the layout of measure=')}" if obs.ndim <= 2 and obs.shape[-1:] == (observation_size(other),) \
+                else ""
             raise ValueError(f"observation must have shape ({m},) or (n_envs, {m}) (measure={self.measure!r}), "
-                             f"got {obs.shape}")
+                             f"got {obs.shape}{why}")
         obs = np.ascontiguousarray(obs.reshape(-1, m))
         if not np.all(np.isfinite(obs)):
             raise ValueError("observation must be finite")

@@ -152,7 +152,13 @@ class FJMResidualEnv(gym.Env):
     ``residual_scale``, ``start``, ``start_time_max`` (s), ``error_floor`` (rad),
     ``effort_weight``, ``chatter_weight``, ``base_kwargs`` (gains for the base controller),
     ``action_filter`` (s), ``divergence_reward``, ``k1_scale_limit`` (rad/s), ``torque_weight``,
-    ``reward_baseline``, ``observation``, and any FJM-v0 keyword. Bounds:
+    ``reward_baseline``, ``observation``, and any FJM-v0 keyword. The base controller is built
+    from the FJM-v0 env with ``base_kwargs``, and checked against it as every runner checks
+    (:meth:`fjm_agents.policy.ReferencePolicy.check_env`): a ``dt``, ``u_max`` or ``measure`` in
+    ``base_kwargs`` other than the env's is a ``ValueError`` unless ``base_kwargs`` has
+    ``env_check="warn"`` (the base then runs as built, with its own ``u_max``), and the first
+    reset whose true plant the base's loop cannot hold emits a
+    :class:`fjm_agents.sampling.ModelMismatchWarning` (once per env). Bounds:
     ``action_every`` ≤ 10⁶, ``start_time_max`` in [0, 1000] s, the weights ≥ 0.
     ``reset(options=...)`` takes FJM-v0's ``x0`` and ``x0_spread`` and ``start_time`` (s, in
     [0, 1000]; default: by ``start``). Measurement noise is kept in a ring of
@@ -280,7 +286,9 @@ class FJMResidualEnv(gym.Env):
         channel = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]
         k1 = float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0
         for name, value in (
-                ("c", base_constants), ("kind", KIND_IDS[base]), ("u_max", inner.u_max),
+                # the base's own u_max: the env's, unless it was built with env_check="warn" for another
+                ("c", base_constants), ("kind", KIND_IDS[base]),
+                ("u_max", inner.u_max if self.base_policy is None else self.base_policy.u_max),
                 ("action_every", self.action_every),
                 # the residual's settings and those of none, each in RESIDUAL_SETTINGS_DTYPE's order
                 # (channel, filt_coef, k1, k1_limit)
@@ -298,6 +306,7 @@ class FJMResidualEnv(gym.Env):
         # reward_baseline='base': the shadow base-only run's episode, a copy of the episode at each
         # reset ("alive" 0 until then, and once it diverged; with 'none' never read)
         self._shadow = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
+        self._warned_true_plant = False  # the base's ModelMismatchWarning was emitted (see reset)
 
     # -- the episode's records (views: never kept, so that a copy of the env keeps them its own) --
     @property
@@ -389,6 +398,8 @@ class FJMResidualEnv(gym.Env):
                 raise ValueError(what)
         super().reset(seed=seed)
         _, info = self.fjm.reset(seed=seed, options=options or None)
+        if self.base_policy is not None and not self._warned_true_plant:  # once: a randomised plant would repeat it
+            self._warned_true_plant = self.base_policy.check_true_plant(self.fjm, stacklevel=2)
         ki = self.fjm.kernel_inputs()
         dist, ref = ki["dist_terms"], ki["ref_terms"]
         ep = np.zeros(1, RESIDUAL_EPISODE_DTYPE)

@@ -22,6 +22,16 @@ Constructing a controller whose ``dt`` exceeds its limit emits a :class:`Samplin
 (``sampling_check="warn"``, the default: the run is legitimate for studying the failure, but
 never silent); ``sampling_check="error"`` refuses with ``ValueError`` and ``"ignore"`` skips the
 check.
+
+The same linearisation with the env's *true* plant in place of the nominal one
+(:func:`true_plant_radius`) tells whether a controller can hold a plant that differs from its
+model. When a controller meets an env whose true plant differs from its nominal model (a
+robustness study: ``nominal_params`` other than ``params``, a load-mass or stiffness sweep), a
+spectral radius ≥ 1 there emits a :class:`ModelMismatchWarning`
+(:meth:`fjm_agents.policy.ReferencePolicy.check_env`): the episode is expected to diverge,
+because of the mismatch and not of the integrator. With the Section 5 gains it predicts the
+RBCFC's divergence on a link 0.8× as heavy (radius 1.0017; it diverges after 0.12 s) and not at
+0.9× (0.99936; it does not), and the AFCFC's at half the stiffness (1.0014; after 0.12 s).
 """
 
 from __future__ import annotations
@@ -34,7 +44,8 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-__all__ = ["SamplingWarning", "SAMPLING_CHECKS", "sampling_limit", "sampled_spectral_radius", "check_sampling"]
+__all__ = ["SamplingWarning", "ModelMismatchWarning", "SAMPLING_CHECKS", "sampling_limit", "sampled_spectral_radius",
+           "check_sampling", "true_plant_radius", "check_true_plant"]
 
 #: Values of a controller's ``sampling_check`` argument.
 SAMPLING_CHECKS = ("warn", "error", "ignore")
@@ -45,6 +56,12 @@ _DT_MIN, _DT_MAX = 1e-6, 1.0
 
 class SamplingWarning(UserWarning):
     """A controller was built for a control period beyond its sampling limit (:func:`sampling_limit`)."""
+
+
+class ModelMismatchWarning(UserWarning):
+    """A controller's sampled closed loop with an env's true plant is unstable at the origin
+    (:func:`true_plant_radius` ≥ 1): its nominal model differs from that plant beyond what its gains
+    tolerate, so the episode is expected to diverge."""
 
 
 def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -177,3 +194,77 @@ def check_sampling(policy: Any, mode: str, stacklevel: int = 3) -> None:
     if mode == "error":
         raise ValueError(msg)
     warnings.warn(msg, SamplingWarning, stacklevel=stacklevel)
+
+
+@functools.lru_cache(maxsize=256)
+def _step_jacobian(cls: type, constants: bytes, u_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """The Jacobian of one control step of controller class ``cls`` (its compiled step) at the
+    origin with a zero reference: rows the torque and the internal states after the step,
+    columns the state ``x`` then the internal states before it; and the indices of the columns
+    kept (as :func:`_radius`: a state that only holds itself says nothing about the loop). It does
+    not depend on the plant, so one serves every true plant."""
+    from fjm_agents.records import CONSTANTS_DTYPE, internal_states, new_state, set_internal_states
+
+    c = np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy()
+    act_batch = cls._act_batch
+    obs = np.zeros((1, 9))
+    action = np.empty((1, 1), dtype=np.float32)
+    n_int = internal_states(new_state(1)).shape[1]
+    n = 4 + n_int
+
+    def step(z: np.ndarray) -> np.ndarray:
+        s = new_state(1)
+        set_internal_states(s, z[None, 4:])
+        s["fresh"] = 0
+        obs[0, :4] = z[:4]
+        act_batch(s, c, obs, u_max, action)
+        return np.concatenate([[s[0]["sig"]["torque"]], internal_states(s)[0]])
+
+    eps = 1e-6  # as _radius
+    jac = np.empty((1 + n_int, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = eps
+        jac[:, j] = (step(e) - step(-e)) / (2 * eps)
+    eye = np.eye(n_int)
+    keep = np.array([j for j in range(n) if j < 4 or jac[0, j] != 0.0 or not np.array_equal(jac[1:, j], eye[j - 4])])
+    return jac, keep
+
+
+def true_plant_radius(policy: Any, params: Any, dt: float | None = None) -> float:
+    """Spectral radius of one control period of ``policy``'s sampled closed loop with the plant
+    ``params`` (an :class:`fjm_gym.params.FJMParams`, e.g. an env's ``true_params``) in place of
+    its nominal model, linearised at the origin with a zero reference (< 1: stable). With
+    ``params`` equal to the nominal model it is :func:`sampled_spectral_radius` (to rounding: the
+    controller's step is differentiated apart from the plant's, once for every plant).
+
+    :param policy: an :class:`fjm_agents.policy.ReferencePolicy`.
+    :param params: the plant.
+    :param dt: control period (s); None: the policy's.
+    """
+    dt = policy.dt if dt is None else dt
+    jac, keep = _step_jacobian(type(policy), policy.constants.tobytes(), float(policy.u_max))
+    ad, bd = _plant_zoh(params, dt)
+    n = jac.shape[1]
+    loop = np.zeros((n, n))
+    loop[:4, :4] = ad
+    loop[:4] += np.outer(bd, jac[0])  # x+ = Ad x + Bd u(x, s)
+    loop[4:] = jac[1:]
+    return float(np.max(np.abs(np.linalg.eigvals(loop[np.ix_(keep, keep)]))))
+
+
+def check_true_plant(policy: Any, params: Any, dt: float | None = None, stacklevel: int = 2) -> float:
+    """Emit a :class:`ModelMismatchWarning` when ``policy``'s sampled closed loop with the true
+    plant ``params`` is unstable (:func:`true_plant_radius` ≥ 1, as :func:`check_sampling`
+    judges the nominal loop); returns the radius."""
+    radius = true_plant_radius(policy, params, dt)
+    if radius >= 1.0:
+        from fjm_agents.policy import param_differences
+
+        warnings.warn(
+            f"{type(policy).__name__}'s sampled closed loop with the env's true plant is unstable (spectral radius "
+            f"{radius:.6g} >= 1, linearised at the origin): its nominal model differs from the true plant in "
+            f"{param_differences(policy.nominal, params, 'nominal', 'true')}, beyond what its gains tolerate, so "
+            f"the episode is expected to diverge, because of that model mismatch (not of the integrator). "
+            f"env_check='ignore' skips this check.", ModelMismatchWarning, stacklevel=stacklevel + 1)
+    return radius

@@ -50,6 +50,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -234,6 +235,7 @@ def check_controllers(episodes: Sequence) -> None:
     controller cache the sweep then reuses).
     """
     from fjm_agents.batch import run_batch
+    from fjm_agents.sampling import ModelMismatchWarning
 
     firsts: dict[tuple, Any] = {}
     for ep in episodes:
@@ -241,7 +243,9 @@ def check_controllers(episodes: Sequence) -> None:
         firsts.setdefault((ep.controller, *sensors), ep)
     for controller in dict.fromkeys(key[0] for key in firsts):
         try:
-            run_batch([ep for key, ep in firsts.items() if key[0] == controller], 1)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ModelMismatchWarning)  # the sweep's own run_batch reports it
+                run_batch([ep for key, ep in firsts.items() if key[0] == controller], 1)
         except (ValueError, TypeError) as exc:
             raise ValueError(f"{controller}: {exc}") from None
 

@@ -89,9 +89,10 @@ from fjm_gym._extras import require
 from fjm_gym.params import PAPER_PARAMS
 
 try:
+    from fjm_agents.sampling import ModelMismatchWarning as _ModelMismatchWarning
     from fjm_agents.sampling import SamplingWarning as _SamplingWarning
 except ImportError:  # a controller package without the sampling check
-    _SamplingWarning = None
+    _SamplingWarning = _ModelMismatchWarning = None
 
 __all__ = [
     "SEARCH_SPACES", "ROBUSTNESS_VARIANTS", "TUNING_SEED_START", "DIVERGED_RMS", "ROBUST_TORQUE_LIMIT", "TuningSet", "Evaluation",
@@ -414,10 +415,11 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     with warnings.catch_warnings():
-        # Gains whose sampled loop is unstable are what the divergence constraint measures: the
-        # controllers' warning about them would only repeat it for every such trial.
+        # Gains whose sampled loop is unstable (on the nominal or a robustness variant's true plant) are
+        # what the divergence constraint measures: the warnings would only repeat it for every such trial.
         if _SamplingWarning is not None:
             warnings.simplefilter("ignore", _SamplingWarning)
+            warnings.simplefilter("ignore", _ModelMismatchWarning)
         # CMA-ES sees the constraints through the ranking of the values (see the module docstring)
         warnings.filterwarnings("ignore", message="Constraints have been set, but CmaEsSampler", category=UserWarning)
         study.optimize(objective, n_trials=n_trials, timeout=timeout, show_progress_bar=progress)

@@ -10,6 +10,8 @@ grow to 1e-3 N·m. The metrics are computed online (a running sum) where
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -19,6 +21,7 @@ from fjm_agents import make_policy
 from fjm_agents.batch import METRICS, Episode, episode_grid, run_batch
 from fjm_agents.closed_loop import simulate
 from fjm_agents.metrics import tracking_metrics
+from fjm_agents.sampling import ModelMismatchWarning
 
 
 def gym_loop(ep: Episode, n: int) -> dict[str, np.ndarray]:
@@ -61,7 +64,9 @@ CASES = [
 def test_batch_trajectory_equals_gymnasium_loop_bit_for_bit(ep):
     n = 1500
     ref = gym_loop(ep, n)
-    res = run_batch([ep], n_steps=n, record_every=1, workers=1)
+    with warnings.catch_warnings():  # the lighter load is beyond the RBCFC's gains, as its check says
+        warnings.simplefilter("ignore", ModelMismatchWarning)
+        res = run_batch([ep], n_steps=n, record_every=1, workers=1)
     tr = res.trajectories[0]
     m = len(ref["x"])
     np.testing.assert_array_equal(tr["x"][:m], ref["x"])

@@ -15,6 +15,7 @@ from fjm_agents import AFCFC, CBC, RBCFC, make_policy
 from fjm_agents.closed_loop import simulate
 from fjm_agents.metrics import TABLE1, tracking_metrics
 from fjm_agents.reproduce import opposite_w1
+from fjm_agents.sampling import ModelMismatchWarning
 from fjm_agents.signals import SIGNALS
 from fjm_gym.disturbances import PAPER_DISTURBANCE
 from fjm_gym.params import PAPER_PARAMS
@@ -150,7 +151,8 @@ def test_rbcfc_diverges_for_a_lighter_link():
     # diverges as fast. CBC and AFCFC, without the model-assisted observer, stay bounded there.
     light = PAPER_PARAMS.replace(M=0.7 * PAPER_PARAMS.M, I=0.7 * PAPER_PARAMS.I)
     for dt in (1e-4, 2e-5):
-        tr = episode("rbcfc", params=light, nominal_params=PAPER_PARAMS, dt=dt, n_steps=int(0.5 / dt))
+        with pytest.warns(ModelMismatchWarning, match="M 0.25 \\(nominal\\) vs 0.175 \\(true\\)"):  # predicted
+            tr = episode("rbcfc", params=light, nominal_params=PAPER_PARAMS, dt=dt, n_steps=int(0.5 / dt))
         assert tr.diverged and tr.t[-1] < 0.2, dt
     for name in ("cbc", "afcfc"):
         assert not episode(name, params=light, nominal_params=PAPER_PARAMS, n_steps=20_000).diverged

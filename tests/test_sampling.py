@@ -13,7 +13,7 @@ import fjm_gym  # noqa: F401
 from fjm_agents import AFCFC, CBC, RBCFC
 from fjm_agents.closed_loop import simulate
 from fjm_agents.policy import ControllerDivergedError
-from fjm_agents.sampling import SamplingWarning, sampled_spectral_radius, sampling_limit
+from fjm_agents.sampling import ModelMismatchWarning, SamplingWarning, sampled_spectral_radius, sampling_limit
 from fjm_gym.params import PAPER_PARAMS as P
 
 
@@ -104,6 +104,7 @@ def test_plant_divergence_is_named_as_such():
     # the plant leaves state_bound while the controller's torque is finite.
     light = P.replace(M=0.7 * P.M, I=0.7 * P.I)
     env = gym.make("FJM-v0", params=light, nominal_params=P)
-    tr = simulate(RBCFC(env), env, seed=0, n_steps=5_000)
+    with pytest.warns(ModelMismatchWarning):  # and the true plant's check says so beforehand
+        tr = simulate(RBCFC(env), env, seed=0, n_steps=5_000)
     assert tr.diverged and tr.info["diverged_in"] == "plant"
     assert simulate(RBCFC(env), gym.make("FJM-v0"), seed=0, n_steps=100).info["diverged_in"] is None
