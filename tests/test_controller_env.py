@@ -244,3 +244,16 @@ def test_a_controller_built_from_its_env_passes_everywhere(scenario):
         simulate(RBCFC(env, **kwargs), env, seed=0, n_steps=20)
         run_batch([Episode("rbcfc", s, scenario, controller_kwargs=kwargs) for s in range(2)], 20, workers=1)
         FJMResidualEnv(scenario=scenario, base_kwargs=kwargs).reset(seed=0)
+
+
+def test_a_sweep_warns_once_for_the_points_beyond_the_gains(tmp_path):
+    # fjm-sweep --stiffness 0.01: the paper's model on purpose; the pre-run check of the
+    # controllers (one control step) does not warn a second time
+    from fjm_agents.sweep import main
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert main(["--stiffness", "0.01,1", "--controllers", "rbcfc,afcfc", "--seeds", "2", "--duration", "0.01",
+                     "--out", str(tmp_path)]) == 0
+    found = [str(w.message) for w in caught if issubclass(w.category, ModelMismatchWarning)]
+    assert len(found) == 1 and found[0].startswith("in 4 of 8 episodes"), found
