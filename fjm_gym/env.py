@@ -241,11 +241,19 @@ class FJMEnv(gym.Env):
 
     ## Copies
 
-    ``copy.deepcopy``, ``copy.copy``, ``pickle`` and ``cloudpickle`` give an independent env in
-    the same state (plant, time, tables, RNG and its noise stream; through ``gym.make`` also the
-    wrappers' step count): it continues bit for bit like the original, also after a reset with a
-    seed. A copy of an env that has rendered draws with a renderer of its own, made at its first
-    ``render`` (``"human"``: pygame's one window per process, reopened if another env closed it).
+    ``copy.deepcopy``, ``copy.copy``, ``pickle`` and ``cloudpickle`` of the env give an independent
+    env in the same state (plant, time, tables, RNG and its noise stream): it continues bit for bit
+    like the original, also after a reset with a seed. Through ``gym.make``'s wrappers
+    ``copy.deepcopy``, ``pickle`` and ``cloudpickle`` do the same (with the wrappers' step count),
+    but ``copy.copy`` of the wrapper is Gymnasium's shallow copy: a new outer wrapper around the
+    *same* inner wrappers and env, so the two step one plant. Use ``copy.deepcopy``. That shallow
+    copy can neither be made deep nor warned of from here: ``copy.copy`` of a
+    :class:`gymnasium.wrappers.TimeLimit` calls no method of any wrapper or of this env (the env's
+    own ``__copy__`` is never reached), so only Gymnasium's wrapper classes could change it (a
+    change for every env in the process), or an outer wrapper of this package (which would change
+    the type ``gym.make`` returns); neither is done. A copy of an env that has rendered draws with
+    a renderer of its own, made at its first ``render`` (``"human"``: pygame's one window per
+    process, reopened if another env closed it).
 
     ## Version History
 

@@ -118,6 +118,24 @@ def test_copy_of_a_fresh_env_reports_the_true_reset_state(how):
     _same(_run(env, _actions(50)), _run(twin, _actions(50)), "steps after reset")
 
 
+def test_shallow_copy_of_the_gym_make_wrapper_shares_the_env_as_documented():
+    # Gymnasium's wrappers have no __copy__: copy.copy of what gym.make returns is a new TimeLimit
+    # around the same inner wrappers and env (FJMEnv's docstring, docs/core.md). No code of ours runs
+    # in that copy, so it cannot warn; this pins the behaviour the docs describe, and copy.deepcopy
+    # of the same wrapper is independent.
+    env = gym.make("FJM-v0", scenario="paper-noise")
+    env.reset(seed=2)
+    shallow, deep = copy.copy(env), copy.deepcopy(env)
+    assert isinstance(shallow, gym.wrappers.TimeLimit) and shallow is not env
+    assert shallow.unwrapped is env.unwrapped and shallow.env is env.env
+    assert deep.unwrapped is not env.unwrapped
+    before = env.unwrapped.state
+    shallow.step(_actions(1)[0])
+    assert not np.array_equal(env.unwrapped.state, before), "the shallow copy's step moved the original's plant"
+    twin = copy.deepcopy(deep)
+    _same(_run(deep, _actions(50, seed=3)), _run(twin, _actions(50, seed=3)), "deepcopy of the wrapper")
+
+
 def test_shallow_copy_of_the_env_is_independent():
     env = FJMEnv("paper-noise")
     env.reset(seed=2)
