@@ -13,7 +13,8 @@ and writes into ``--out``:
   options were chosen on (:data:`fjm_agents.observers.DEFAULT_BANDWIDTH`,
   :data:`~fjm_agents.observers.DEFAULT_INTENSITY`); (d) how much of table (a)'s Kalman rows is
   the gain's last digits: the same episode with the link filter's intensity changed by
-  k·10⁻¹² of itself (:data:`SENSITIVITY_STEPS`); and the issue's goals, met or not.
+  k·10⁻¹² of itself (:data:`SENSITIVITY_STEPS`); and the design targets (:data:`GOALS`,
+  :data:`STRETCH`), met or not.
 * ``results.csv``: every episode's row (configuration, controller options, metrics).
 
 Metrics (:data:`fjm_agents.closed_loop.METRICS`): RMS e1 after 2.4 s (the end of the paper's MSE
@@ -53,9 +54,10 @@ TUNING_SEEDS = (1, 2, 3, 4)
 #: quantised angles settles into one of many limit cycles, chosen by such digits).
 SENSITIVITY_STEPS = 16
 SENSITIVITY_STEP = 1e-12
-#: The issue's goals on the paper scenario with the paper's gains: bits -> (RMS e1, steady max,
-#: RMS torque) limits (rad, rad, N·m); None: not a goal.
+#: The output feedback's design targets on the paper scenario with the paper's gains: bits -> (RMS e1,
+#: steady max, RMS torque) limits (rad, rad, N·m); None: not a goal (docs/hardware.md).
 GOALS = {(17, 13): (1.3e-4, 3e-4, 2.0), (14, 11): (4e-4, None, 5.0)}
+#: The stretch target, the same way.
 STRETCH = {(17, 13): (1.0e-4, None, 5.0)}
 
 

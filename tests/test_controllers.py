@@ -64,8 +64,8 @@ def test_cbc_steady_row_within_25_percent(table1_ours):
 
 
 def test_cbc_mse_row(table1_ours, table1_opposite_w1):
-    # With (1) and (51) as printed, the faithful CBC gives an MSE 1.69× Table 1's (the issue
-    # asked for 50 %). The analytic α̇_i are right (test_blocks), dt does not matter (< 0.1 %
+    # With (1) and (51) as printed, the faithful CBC gives an MSE 1.69× Table 1's (the
+    # reproduction's tolerance is 50 %). The analytic α̇_i are right (test_blocks), dt does not matter (< 0.1 %
     # from 1e-4 to 1e-5 s), nor does the d2 reading (< 0.1 %). What does: the MSE window
     # 0.4–2.4 s mixes the decaying start-up error with the forced 1 Hz oscillation due to w1,
     # and whether they add or cancel depends on the sign of w1. With w1 entering (1) with the
@@ -73,7 +73,7 @@ def test_cbc_mse_row(table1_ours, table1_opposite_w1):
     # is Table 1's to 3 digits and the RBCFC's within 0.3 %, while the steady rows (a sign
     # flip of a sinusoid) barely move. We keep the printed sign as the default (faithful to
     # the text) and assert: the printed sign within a factor 2 (the range the sign alone
-    # spans, 1.0×–1.7×), the opposite sign within the issue's 50 %, and that the opposite sign
+    # spans, 1.0×–1.7×), the opposite sign within the 50 % tolerance, and that the opposite sign
     # explains the gap (it is the closer of the two).
     paper = TABLE1["cbc"][1]
     printed, flipped = table1_ours["cbc"]["mse"], table1_opposite_w1["cbc"]["mse"]

@@ -1,5 +1,6 @@
 """The documentation: the README's commands are what CI runs, every Python block of the pages runs and
-prints what the page says, and the user docs cite nothing outside the repository.
+prints what the page says, the user docs cite nothing outside the repository, and the README, the
+changelog and every page speak of nothing a user does not have.
 
 The site build itself (``mkdocs build --strict``: links, anchors, API references) is part of the
 README's test command, not of this suite.
@@ -71,6 +72,45 @@ def test_user_docs_cite_nothing_outside_the_repository():
     found = [f"{p.relative_to(ROOT)}:{i}: {line.strip()}"
              for p in sources for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
              if outside.search(line)]
+    assert not found, "\n".join(found)
+
+
+#: Wording that speaks of what a user does not have: the tracker entry a change came from, the working
+#: session that made it, a bare "#12" reference, a folder outside the repository.
+NOT_FOR_USERS = {
+    "the issue": r"\bthe\s+issues?\b",
+    "issue's": r"\bissue's|\bissues'",
+    "this session": r"\bthis\s+session\b",
+    "a bare #NN": r"(?<![\w&/#])#\d+\b",
+    "../shared": r"\.\./shared",
+}
+#: Everything a user reads as prose: the README, the changelog and every page under docs/ (the result
+#: tables written by commands included).
+USER_TEXTS = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted(DOCS.rglob("*.md"))]
+
+
+def _not_for_users(text: str) -> list[tuple[int, str]]:
+    """(line, what) of each match of :data:`NOT_FOR_USERS` in ``text`` (a match may span lines)."""
+    found = []
+    for what, pattern in NOT_FOR_USERS.items():
+        for match in re.finditer(pattern, text, re.I):
+            found.append((text.count("\n", 0, match.start()) + 1, what))
+    return sorted(found)
+
+
+def test_the_wording_check_catches_what_it_is_for():
+    for text, what in (("Against the issue's goals (paper scenario)", "the issue"), ("the issue's 2 N·m", "issue's"),
+                       ("came out different on this\nsession's machine", "this session"),
+                       ("as asked in #25.", "a bare #NN"), ("see ../shared/notes.md", "../shared")):
+        assert what in {w for _, w in _not_for_users(text)}, text
+    for text in ("docs/paper.md#note-12", "&#8212;", "https://github.com/numba/numba/issues/10128", "## 5 Results",
+                 "an issue of scale", "the current session's logs"):
+        assert not _not_for_users(text), text
+
+
+def test_user_texts_speak_to_users():
+    found = [f"{p.relative_to(ROOT)}:{line}: {what}" for p in USER_TEXTS
+             for line, what in _not_for_users(p.read_text(encoding="utf-8"))]
     assert not found, "\n".join(found)
 
 

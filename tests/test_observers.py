@@ -315,9 +315,9 @@ def test_observer_options_survive_a_rebuild_and_the_sampled_loop_is_stable():
             assert sampled_spectral_radius(pol) < 1.0
 
 
-def test_issue_goals_on_the_paper_scenario_with_encoders():
-    """Issue 11's goals that the default Kalman RBCFC meets (paper scenario, paper gains, 10 s):
-    17/13 bits: steady max ≤ 3e-4 rad, RMS torque ≤ 2.5 N·m (the goal's 2 N·m: see below), and the
+def test_design_goals_on_the_paper_scenario_with_encoders():
+    """The design targets (``fjm_agents.encoder_report.GOALS``) that the default Kalman RBCFC meets
+    (paper scenario, paper gains, 10 s): 17/13 bits: steady max ≤ 3e-4 rad, RMS torque ≤ 2.5 N·m (the goal's 2 N·m: see below), and the
     RMS error of the full-state RBCFC (1.32e-4 rad; the stated 1.3e-4 is missed by 1.5 %) within 5 %;
     14/11 bits: RMS e1 ≤ 4e-4 rad at RMS torque ≤ 5 N·m. (docs/hardware.md, "Encoders and observers".)"""
     import gymnasium as gym

@@ -1,4 +1,4 @@
-"""FJMResidual-v0, train.py and the shipped residual policy (issue 4)."""
+"""FJMResidual-v0, train.py and the shipped residual policy."""
 
 from __future__ import annotations
 

@@ -60,7 +60,7 @@ def test_the_limit_predicts_the_nonlinear_closed_loop(cls, beyond):
 
 
 def test_construction_beyond_the_limit_warns_or_refuses():
-    env = gym.make("FJM-v0", dt=1e-3)  # the probe: RBCFC diverged after 17 steps, silently
+    env = gym.make("FJM-v0", dt=1e-3)  # RBCFC used to diverge here after 17 steps, silently
     with pytest.warns(SamplingWarning, match=r"RBCFC built for dt=0.001 s, beyond its sampling limit 0.000125 s"):
         RBCFC(env)
     with pytest.raises(ValueError, match=r"beyond its sampling limit 0.000125 s"):
@@ -79,7 +79,7 @@ def test_construction_beyond_the_limit_warns_or_refuses():
     ({"noise_std": 10.0}, r"dt is within its sampling limit, so the measurements drove its internal state"),
 ])
 def test_a_diverging_controller_is_one_outcome(kwargs, cause):
-    # The probes: AFCFC outputs NaN from a finite observation. env.step used to blame the
+    # Cases where the AFCFC outputs NaN from a finite observation. env.step used to blame the
     # caller ("action must be finite") while simulate reported divergence. Now: predict raises
     # ControllerDivergedError naming the controller and the cause, at exactly the control step
     # where the compiled loop ends the episode as diverged in the controller.
