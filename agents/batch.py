@@ -27,7 +27,6 @@ pickling or per-process JIT loading, which a process pool would.
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import threading
@@ -284,44 +283,36 @@ def _check_controllers(episodes: Sequence[Episode]) -> None:
             _setup(ep)
 
 
-@functools.lru_cache(maxsize=4096)
-def _true_plant_radius(policy: Any, params: Any) -> float:
-    """:func:`fjm_agents.sampling.true_plant_radius` of a shared controller on an episode's true plant."""
-    return true_plant_radius(policy, params)
-
-
-def _unstable_true_plant(policy: Any, env: FJMEnv) -> tuple[float, Any, Any] | None:
-    """``(radius, nominal, true params)`` when ``policy``'s sampled loop with ``env``'s true plant of
-    this episode has a spectral radius ≥ 1 and that plant is not the controller's model, else None."""
-    params = env.true_params
-    if policy.kind == "none" or policy.env_check == "ignore" or params == policy.nominal:
-        return None
-    radius = _true_plant_radius(policy, params)
-    return (radius, policy.nominal, params) if radius >= 1.0 else None
-
-
-def _warn_true_plants(episodes: Sequence[Episode], results: Sequence[Any]) -> None:
-    """One :class:`fjm_agents.sampling.ModelMismatchWarning` for the episodes whose true plant their
-    controller's loop cannot hold (a sweep would otherwise repeat it for every such point)."""
-    bad = [i for i, r in enumerate(results) if r[2] is not None]
+def _warn_true_plants(episodes: Sequence[Episode], results: Sequence[Any], diverged: np.ndarray) -> None:
+    """One :class:`fjm_agents.sampling.ModelMismatchWarning` for the diverged episodes whose true
+    plant their controller's sampled loop, linearised at the origin, cannot hold: their divergence
+    is the model mismatch's, not a numerical fault (a sweep would otherwise repeat it for every
+    such point). Only diverged episodes are looked at, so a batch that holds costs nothing."""
+    bad = []
+    for i in np.flatnonzero(diverged):
+        policy, params = results[i][2]
+        if policy.kind == "none" or policy.env_check == "ignore" or params == policy.nominal:
+            continue
+        radius = true_plant_radius(policy, params)
+        if radius >= 1.0:
+            bad.append((int(i), radius, policy.nominal, params))
     if not bad:
         return
-    first = bad[0]
+    first, radius, nominal, params = bad[0]
     ep = episodes[first]
-    radius, nominal, params = results[first][2]
     warnings.warn(
-        f"in {len(bad)} of {len(episodes)} episodes the controller's sampled closed loop with the episode's true "
-        f"plant is unstable (spectral radius >= 1, linearised at the origin): they are expected to diverge, because "
-        f"the controller's nominal model differs from the true plant (the env's nominal_params from its params) "
-        f"beyond what its gains tolerate, not because of the integrator. The first, episode {first} ({ep.controller}, seed {ep.seed}): "
-        f"radius {radius:.6g}, {param_differences(nominal, params, 'nominal', 'true')}. "
-        f"controller_kwargs env_check='ignore' skips this check.", ModelMismatchWarning, stacklevel=3)
+        f"{len(bad)} of the {int(diverged.sum())} diverged episodes (of {len(episodes)}) have a true plant that "
+        f"their controller's sampled closed loop cannot hold (spectral radius >= 1, linearised at the origin): "
+        f"they diverged because the controller's nominal model differs from the true plant (the env's "
+        f"nominal_params from its params) beyond what its gains tolerate, not because of the integrator. The "
+        f"first, episode {first} ({ep.controller}, seed {ep.seed}): radius {radius:.6g}, "
+        f"{param_differences(nominal, params, 'nominal', 'true')}. controller_kwargs env_check='ignore' skips "
+        f"this check.", ModelMismatchWarning, stacklevel=3)
 
 
 def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefinitions):
     env, policy = _setup(ep)
     env.reset(seed=ep.seed)
-    unstable = _unstable_true_plant(policy, env)
     ki = env.kernel_inputs()
     noisy = bool(np.any(ki["noise_std"] > 0))
     noise = env.draw_noise(n_steps + 1) if noisy else _NO_NOISE
@@ -357,7 +348,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
         # (j·record_every)·dt as before, into the block
         t = np.multiply(np.arange(0, m * record_every, record_every), ki["dt"], out=rec_t)
         trajectory = {"t": t, "x": rec_x, "y_d": rec_yd, "d": rec_d, "u": rec_u}
-    return metrics, trajectory, unstable
+    return metrics, trajectory, (policy, env.true_params)  # the controller and plant, for _warn_true_plants
 
 
 def default_workers() -> int:
@@ -383,8 +374,8 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
     Each controller is built from its episode's env and ``controller_kwargs`` and checked against
     it (:meth:`fjm_agents.policy.ReferencePolicy.check_env`): a ``dt``, ``u_max`` or ``measure``
     in ``controller_kwargs`` other than the env's is a ``ValueError`` before any episode runs
-    (unless they hold ``env_check="warn"``), and the episodes whose true plant their controller's
-    loop cannot hold get one :class:`fjm_agents.sampling.ModelMismatchWarning` at the end.
+    (unless they hold ``env_check="warn"``), and the diverged episodes whose true plant their
+    controller's loop cannot hold get one :class:`fjm_agents.sampling.ModelMismatchWarning` at the end.
     """
     episodes = list(episodes)
     for ep in episodes:
@@ -427,13 +418,13 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
-    _warn_true_plants(episodes, results)
     # the metrics records as float64 rows (METRICS_DTYPE's fields are float64, in METRICS order); not
     # np.concatenate of the records, which takes 26 µs per call for a structured dtype
     table = np.array([r[0].view(np.float64) for r in results]).reshape(len(episodes), len(METRICS))
     metrics = {name: table[:, j] for j, name in enumerate(METRICS)}
     metrics["diverged"] = metrics["diverged"] != 0.0
     metrics["steps"] = metrics["steps"].astype(np.int64)
+    _warn_true_plants(episodes, results, metrics["diverged"])
     trajectories = [r[1] for r in results] if record_every else None
     return BatchResult(episodes=episodes, metrics=metrics, trajectories=trajectories, wall_time=wall)
 

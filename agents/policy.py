@@ -259,10 +259,11 @@ class ReferencePolicy:
         * ``true_plant`` (warned of, :class:`fjm_agents.sampling.ModelMismatchWarning`, when the
           loop fits): the controller's sampled closed loop with the env's *true* plant of the
           current episode, linearised at the origin (:func:`fjm_agents.sampling.true_plant_radius`),
-          is unstable although its nominal model differs from the true plant only by the env's
-          configuration: that episode is expected to diverge (the model mismatch asked for is
-          beyond what the gains tolerate), which a run's ``diverged`` alone does not tell apart
-          from a numerical fault.
+          is unstable: that episode is expected to diverge (the model mismatch asked for is beyond
+          what the gains tolerate), which a run's ``diverged`` alone does not tell apart from a
+          numerical fault. :func:`fjm_agents.closed_loop.simulate` checks it after its reset,
+          before the run; :func:`fjm_agents.batch.run_batch` after the batch, for the episodes
+          that diverged (one warning for all); FJMResidual-v0 at its first reset that fails it.
 
         With ``env_check="warn"`` every mismatch is an :class:`EnvMismatchWarning` (the run goes
         ahead: for studying the mismatch on purpose), with ``"ignore"`` nothing is checked.

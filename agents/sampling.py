@@ -196,6 +196,28 @@ def check_sampling(policy: Any, mode: str, stacklevel: int = 3) -> None:
     warnings.warn(msg, SamplingWarning, stacklevel=stacklevel)
 
 
+def _plant_zoh_series(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_plant_zoh` by a Taylor series with scaling and squaring in NumPy (the same matrices
+    to ~1e-14): scipy's ``expm`` of a 5×5 goes through OpenBLAS, whose threads, on a busy machine,
+    made it take 12 ms instead of 8 µs, too slow for a check made at every reset."""
+    mgl = p.M * p.g * p.L
+    a = np.zeros((5, 5))
+    a[0, 1] = 1.0
+    a[1, 0], a[1, 2] = -(p.K + mgl) / p.I, p.K / p.I
+    a[2, 3] = 1.0
+    a[3, 0], a[3, 2], a[3, 4] = p.K / p.J, -p.K / p.J, 1.0 / p.J
+    a *= dt
+    squarings = max(0, math.ceil(math.log2(max(np.abs(a).sum(axis=1).max(), 1e-300) / 0.25)))
+    a /= 2.0 ** squarings
+    term, e = np.eye(5), np.eye(5)
+    for k in range(1, 18):  # |a| <= 1/4: the remainder is below 1e-16 of e
+        term = term @ a / k
+        e += term
+    for _ in range(squarings):
+        e = e @ e
+    return e[:4, :4], e[:4, 4]
+
+
 @functools.lru_cache(maxsize=256)
 def _step_jacobian(cls: type, constants: bytes, u_max: float) -> tuple[np.ndarray, np.ndarray]:
     """The Jacobian of one control step of controller class ``cls`` (its compiled step) at the
@@ -244,7 +266,7 @@ def true_plant_radius(policy: Any, params: Any, dt: float | None = None) -> floa
     """
     dt = policy.dt if dt is None else dt
     jac, keep = _step_jacobian(type(policy), policy.constants.tobytes(), float(policy.u_max))
-    ad, bd = _plant_zoh(params, dt)
+    ad, bd = _plant_zoh_series(params, dt)
     n = jac.shape[1]
     loop = np.zeros((n, n))
     loop[:4, :4] = ad

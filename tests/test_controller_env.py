@@ -200,6 +200,16 @@ def test_the_true_plant_radius_is_the_sampling_checks_for_the_nominal_plant():
         assert true_plant_radius(policy, policy.nominal) == pytest.approx(sampled_spectral_radius(policy), abs=1e-12)
 
 
+def test_the_fast_zero_order_hold_is_scipys():
+    # to rounding: both scale and square, the stiff plant (19 squarings) to 1e-9 of its entries
+    from fjm_agents.sampling import _plant_zoh, _plant_zoh_series
+
+    for p, dt, tol in ((P, 1e-4, 1e-12), (P.replace(K=5e5), 1e-4, 1e-8), (P.replace(K=0.05, J=1e-3), 1e-2, 1e-12),
+                       (P, 1.0, 1e-10)):
+        for ours, scipys in zip(_plant_zoh_series(p, dt), _plant_zoh(p, dt)):
+            assert np.max(np.abs(ours - scipys)) <= tol * np.abs(scipys).max()
+
+
 def test_a_true_plant_beyond_the_gains_is_warned_of_and_does_diverge():
     # the stiffness sweep's point ×0.01 (nominal model the paper's): the RBCFC's loop with the
     # true plant has radius 1.00012, and the episode diverges (after 0.9 s)
@@ -213,16 +223,23 @@ def test_a_true_plant_beyond_the_gains_is_warned_of_and_does_diverge():
         assert not simulate(RBCFC(heavy), heavy, seed=0, n_steps=20_000).diverged
 
 
-def test_run_batch_warns_once_for_all_such_episodes():
+def test_run_batch_warns_once_for_the_diverged_episodes_it_explains():
+    # the AFCFC on the stiffness ×0.01 point (the paper's model) diverges after 401 steps, predicted;
+    # the RBCFC with the right model (K 0.05) after 26, which no linearisation predicts: not counted
     soft = {"params": {"K": 0.05}, "nominal_params": {}}
-    episodes = [Episode("rbcfc", s, "paper", config=soft) for s in range(2)] + [Episode("rbcfc", 0, "paper")]
+    episodes = [Episode("afcfc", s, "paper", config=soft) for s in range(2)] + [
+        Episode("rbcfc", 0, "paper"), Episode("rbcfc", 0, "paper", config={"params": {"K": 0.05}})]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        run_batch(episodes, 10, workers=2)
+        res = run_batch(episodes, 1000, workers=2)
+    assert res.metrics["diverged"].tolist() == [True, True, False, True]
     found = [w for w in caught if issubclass(w.category, ModelMismatchWarning)]
-    assert len(found) == 1 and "in 2 of 3 episodes" in str(found[0].message)
-    assert "radius 1.00012, K 5 (nominal) vs 0.05 (true)" in str(found[0].message)
+    assert len(found) == 1 and str(found[0].message).startswith("2 of the 3 diverged episodes (of 4) have a true plant")
+    assert "episode 0 (afcfc, seed 0): radius 1.00916, K 5 (nominal) vs 0.05 (true)" in str(found[0].message)
     assert found[0].filename == __file__  # the caller's line
+    with warnings.catch_warnings():  # nothing diverged, nothing to explain (and nothing computed)
+        warnings.simplefilter("error")
+        run_batch(episodes[:2], 100)
 
 
 def test_the_residual_env_warns_at_its_first_such_reset_only():
@@ -253,7 +270,7 @@ def test_a_sweep_warns_once_for_the_points_beyond_the_gains(tmp_path):
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        assert main(["--stiffness", "0.01,1", "--controllers", "rbcfc,afcfc", "--seeds", "2", "--duration", "0.01",
+        assert main(["--stiffness", "0.01,1", "--controllers", "rbcfc,afcfc", "--seeds", "2", "--duration", "1",
                      "--out", str(tmp_path)]) == 0
     found = [str(w.message) for w in caught if issubclass(w.category, ModelMismatchWarning)]
-    assert len(found) == 1 and found[0].startswith("in 4 of 8 episodes"), found
+    assert len(found) == 1 and found[0].startswith("4 of the 4 diverged episodes (of 8)"), found
