@@ -43,12 +43,12 @@ import numpy as np
 from fjm_agents import POLICIES, make_policy
 from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
-from fjm_agents.policy import param_differences
 from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_constants, new_signals
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE
 from fjm_agents.sampling import ModelMismatchWarning, true_plant_radius
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
+from fjm_gym.params import param_differences
 
 __all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run_batch", "episode_grid", "METRICS",
            "default_workers"]

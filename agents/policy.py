@@ -13,7 +13,7 @@ from fjm_agents.controller_ids import KIND_IDS
 from fjm_agents.records import STATE_DTYPE, copy_records, new_constants
 from fjm_agents.signals import SIGNALS, new_state
 from fjm_gym._jit import njit_inline
-from fjm_gym.params import PAPER_PARAMS, FJMParams
+from fjm_gym.params import PAPER_PARAMS, FJMParams, param_differences
 from fjm_gym.sensors import check_measure, observation_size
 
 __all__ = ["ReferencePolicy", "ControllerDivergedError", "EnvMismatchWarning", "ENV_CHECKS"]
@@ -51,12 +51,6 @@ class EnvMismatchWarning(UserWarning):
     """A reference controller runs on an env it was not built for (:meth:`ReferencePolicy.check_env`):
     another control period, torque scale or measurement (with ``env_check="warn"``), or a nominal
     model that differs from the env's and was not given explicitly."""
-
-
-def param_differences(a: FJMParams, b: FJMParams, a_name: str, b_name: str) -> str:
-    """The fields in which ``a`` and ``b`` differ, as ``K 5 (a_name) vs 0.05 (b_name)``."""
-    return ", ".join(f"{f} {getattr(a, f):g} ({a_name}) vs {getattr(b, f):g} ({b_name})"
-                     for f in ("M", "g", "L", "K", "I", "J") if getattr(a, f) != getattr(b, f))
 
 
 class ReferencePolicy:

@@ -44,6 +44,8 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
+from fjm_gym.params import param_differences
+
 __all__ = ["SamplingWarning", "ModelMismatchWarning", "SAMPLING_CHECKS", "sampling_limit", "sampled_spectral_radius",
            "check_sampling", "true_plant_radius", "check_true_plant"]
 
@@ -281,8 +283,6 @@ def check_true_plant(policy: Any, params: Any, dt: float | None = None, stacklev
     judges the nominal loop); returns the radius."""
     radius = true_plant_radius(policy, params, dt)
     if radius >= 1.0:
-        from fjm_agents.policy import param_differences
-
         warnings.warn(
             f"{type(policy).__name__}'s sampled closed loop with the env's true plant is unstable (spectral radius "
             f"{radius:.6g} >= 1, linearised at the origin): its nominal model differs from the true plant in "

@@ -274,7 +274,10 @@ def evaluate_gains(controller: str, gains: Mapping[str, Any], tuning_set: Tuning
     robustness, per_variant = "skipped", {}
     if tuning_set.robustness and all(v <= 0.0 for v in constraints.values()):
         eps = tuning_set.robustness_episodes(controller, gains)
-        rm = run_batch(eps, n, workers=workers).metrics
+        with warnings.catch_warnings():  # the variants are model mismatches on purpose, their divergences counted
+            if _ModelMismatchWarning is not None:
+                warnings.simplefilter("ignore", _ModelMismatchWarning)
+            rm = run_batch(eps, n, workers=workers).metrics
         with np.errstate(invalid="ignore"):
             rd = rm["diverged"] | ~(rm["rms_u_after"] <= ROBUST_TORQUE_LIMIT)
         per_variant = {v: int(sum(d for d, e in zip(rd, eps) if e.labels["variant"] == v)) for v in ROBUSTNESS_VARIANTS}

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FJMParams", "PAPER_PARAMS"]
+__all__ = ["FJMParams", "PAPER_PARAMS", "param_differences"]
 
 
 @dataclass(frozen=True)
@@ -84,3 +84,9 @@ class FJMParams:
 
 #: Section 5 of the paper.
 PAPER_PARAMS = FJMParams()
+
+
+def param_differences(a: FJMParams, b: FJMParams, a_name: str, b_name: str) -> str:
+    """The fields in which ``a`` and ``b`` differ, for a message: ``K 5 (a_name) vs 0.05 (b_name)``."""
+    return ", ".join(f"{f.name} {getattr(a, f.name):g} ({a_name}) vs {getattr(b, f.name):g} ({b_name})"
+                     for f in dataclasses.fields(FJMParams) if getattr(a, f.name) != getattr(b, f.name))
