@@ -184,11 +184,11 @@ class ReferencePolicy:
                f"{name} has no observer: use RBCFC(env, observer='eso' or 'kalman'), or measure='full'")
         return f"{name} needs q̇ and θ̇, but measure='encoders' measures only the link and motor angles: {fix}"
 
-    def _measure_mismatch(self, measure: str, of: str = "the env measures") -> str:
+    def _measure_mismatch(self, measure: str, of: str = "the env measures {}") -> str:
         """The mismatch of this controller's ``measure`` with an env's (or an observation's, ``of``) ``measure``."""
         name = type(self).__name__
         what = (f"{name} was built for measure={self.measure!r} ({self.observation_size} observation entries), but "
-                f"{of} {measure!r} ({observation_size(measure)} entries)")
+                f"{of.format(repr(measure))} ({observation_size(measure)} entries)")
         if self.observer is None:
             return f"{what}: {self._needs_full_state()}"
         return (f"{what}: build it from this env ({name}(env, observer={self.observer!r}) runs its observer on the "
@@ -338,7 +338,7 @@ class ReferencePolicy:
         m = self.observation_size
         if obs.shape[-1:] != (m,) or obs.ndim > 2:
             other = "encoders" if self.measure == "full" else "full"
-            why = f": {self._measure_mismatch(other, 'this observation is the layout of measure=')}" if obs.ndim <= 2 and obs.shape[-1:] == (observation_size(other),) \
+            why = f": {self._measure_mismatch(other, 'this observation is one of measure={}')}" if obs.ndim <= 2 and obs.shape[-1:] == (observation_size(other),) \
                 else ""
             raise ValueError(f"observation must have shape ({m},) or (n_envs, {m}) (measure={self.measure!r}), "
                              f"got {obs.shape}{why}")

@@ -26,7 +26,7 @@ from fjm_agents.closed_loop import simulate
 from fjm_agents.policy import EnvMismatchWarning
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_agents.residual_vector_env import FJMResidualVectorEnv
-from fjm_agents.sampling import ModelMismatchWarning, sampled_spectral_radius, true_plant_radius
+from fjm_agents.sampling import ModelMismatchWarning, SamplingWarning, sampled_spectral_radius, true_plant_radius
 from fjm_gym.params import PAPER_PARAMS as P
 from fjm_gym.scenarios import SCENARIOS
 
@@ -52,6 +52,13 @@ LOOP_MISMATCHES = {
                                r"measures 'full' \(9 entries\)"),
 }
 FIX = r"Build the controller from this env \(\w+\(env\)\), or pass env_check='warn' to run it anyway"
+
+
+def _ours_as_errors() -> None:
+    """Make the package's warnings errors (inside ``warnings.catch_warnings()``): not every warning,
+    since numba warns while it compiles a kernel, which a cold kernel cache does here."""
+    for category in (EnvMismatchWarning, ModelMismatchWarning, SamplingWarning):
+        warnings.simplefilter("error", category)
 
 
 @pytest.mark.parametrize("make, env_kwargs, match", LOOP_MISMATCHES.values(), ids=list(LOOP_MISMATCHES))
@@ -159,7 +166,7 @@ def test_warn_runs_the_residual_envs_base_as_built():
 
 def test_ignore_checks_nothing():
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        _ours_as_errors()
         traj = simulate(RBCFC(dt=1e-4, env_check="ignore"), gym.make("FJM-v0", dt=5e-5), seed=0, n_steps=50)
         assert len(traj.u) == 50
         simulate(RBCFC(env_check="ignore"), gym.make("FJM-v0", params=P.replace(K=0.05)), seed=0, n_steps=5)
@@ -219,7 +226,7 @@ def test_a_true_plant_beyond_the_gains_is_warned_of_and_does_diverge():
         assert simulate(RBCFC(env), env, seed=0, n_steps=20_000).diverged
     heavy = gym.make("FJM-v0", params=P.replace(M=0.375, I=0.075), nominal_params=P)  # within the gains' margin
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        _ours_as_errors()
         assert not simulate(RBCFC(heavy), heavy, seed=0, n_steps=20_000).diverged
 
 
@@ -238,7 +245,7 @@ def test_run_batch_warns_once_for_the_diverged_episodes_it_explains():
     assert "episode 0 (afcfc, seed 0): radius 1.00916, K 5 (nominal) vs 0.05 (true)" in str(found[0].message)
     assert found[0].filename == __file__  # the caller's line
     with warnings.catch_warnings():  # nothing diverged, nothing to explain (and nothing computed)
-        warnings.simplefilter("error")
+        _ours_as_errors()
         run_batch(episodes[:2], 100)
 
 
@@ -247,7 +254,7 @@ def test_the_residual_env_warns_at_its_first_such_reset_only():
     with pytest.warns(ModelMismatchWarning, match="K 5 \\(nominal\\) vs 0.05 \\(true\\)"):
         env.reset(seed=0)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        _ours_as_errors()
         env.reset(seed=1)
 
 
@@ -256,7 +263,7 @@ def test_the_residual_env_warns_at_its_first_such_reset_only():
 def test_a_controller_built_from_its_env_passes_everywhere(scenario):
     kwargs = {"observer": "kalman"} if scenario == "hardware" else {}
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        _ours_as_errors()
         env = gym.make("FJM-v0", scenario=scenario)
         simulate(RBCFC(env, **kwargs), env, seed=0, n_steps=20)
         run_batch([Episode("rbcfc", s, scenario, controller_kwargs=kwargs) for s in range(2)], 20, workers=1)
