@@ -236,7 +236,7 @@ class ReferencePolicy:
         * ``dt`` (refused): the controller's discrete-time parts (command filters, compensation,
           RESOs, observers) are exact for its own period and its sampling check was made for it;
           on another period its model of the loop is wrong (an RBCFC built for 1e-4 s on a 5e-5 s
-          env has 3× the error; on 1.3e-4 s it diverges).
+          env has 5× the RMS error; on 1.3e-4 s it diverges).
         * ``u_max`` (refused): the controller returns ``u/u_max`` with its own ``u_max``, the env
           applies ``action·u_max`` with its own: every torque is scaled by their ratio, while the
           controller limits to, and feeds its observers with, its own.
@@ -337,9 +337,9 @@ class ReferencePolicy:
         single = obs.ndim == 1
         m = self.observation_size
         if obs.shape[-1:] != (m,) or obs.ndim > 2:
-            other = "encoders" if self.measure == "full" else "full"
-            why = f": {self._measure_mismatch(other, 'this observation is one of measure={}')}" if obs.ndim <= 2 and obs.shape[-1:] == (observation_size(other),) \
-                else ""
+            other = "encoders" if self.measure == "full" else "full"  # an observation of the other layout: say so
+            why = (f": {self._measure_mismatch(other, 'this observation is one of measure={}')}"
+                   if obs.ndim <= 2 and obs.shape[-1:] == (observation_size(other),) else "")
             raise ValueError(f"observation must have shape ({m},) or (n_envs, {m}) (measure={self.measure!r}), "
                              f"got {obs.shape}{why}")
         obs = np.ascontiguousarray(obs.reshape(-1, m))

@@ -238,7 +238,7 @@ MAX_SUBSTEPS = 10_000
 RK4_STABILITY_BOUND = 2.0 * math.sqrt(2.0)
 
 #: Largest ``h·ω`` accepted, ``h = dt/substeps`` the RK4 step and ω the true plant's fastest
-#: mode (:meth:`FJMParams.fastest_mode`): 1, a margin of 2.8 below :data:`RK4_STABILITY_BOUND`.
+#: mode (:meth:`FJMParams.fastest_mode`): 1, a factor 2.8 inside :data:`RK4_STABILITY_BOUND`.
 #: Near the bound RK4 is stable but does not integrate the plant: at ``h·ω = 2`` it removes 25 %
 #: of the mode's amplitude per step, at √2 4.3 %; at 1 it removes 0.61 % and lags its phase by
 #: 0.56 % per step (≥ 2π ≈ 6.3 steps per period), and the margin also covers damping that the
