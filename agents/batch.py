@@ -31,6 +31,7 @@ import math
 import os
 import threading
 import time
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -44,8 +45,10 @@ from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_setti
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_constants, new_signals
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE
+from fjm_agents.sampling import ModelMismatchWarning, true_plant_radius
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
+from fjm_gym.params import param_differences
 
 __all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run_batch", "episode_grid", "METRICS",
            "default_workers"]
@@ -259,6 +262,54 @@ def _setup(ep: Episode) -> tuple[FJMEnv, Any]:
     return env, policy
 
 
+# -- the controller against its env (fjm_agents.policy.ReferencePolicy.check_env) ------------------
+
+#: Controller keywords that can make a controller built from its env not fit it.
+_LOOP_KEYWORDS = frozenset({"dt", "u_max", "measure"})
+
+
+def _check_controllers(episodes: Sequence[Episode]) -> None:
+    """Build, before any episode runs, the controllers of the episodes whose ``controller_kwargs``
+    override ``dt``, ``u_max`` or ``measure``: a controller built from its env with another one
+    raises its ``ValueError`` here (:meth:`fjm_agents.policy.ReferencePolicy.check_env`), not
+    from a worker thread after the other episodes ran."""
+    seen = set()
+    for ep in episodes:
+        if ep.controller == "none" or not _LOOP_KEYWORDS & set(ep.controller_kwargs):
+            continue
+        key = (ep.controller, _freeze(ep.controller_kwargs), ep.scenario, _freeze(ep.config))
+        if key not in seen:
+            seen.add(key)
+            _setup(ep)
+
+
+def _warn_true_plants(episodes: Sequence[Episode], results: Sequence[Any], diverged: np.ndarray) -> None:
+    """One :class:`fjm_agents.sampling.ModelMismatchWarning` for the diverged episodes whose true
+    plant their controller's sampled loop, linearised at the origin, cannot hold: their divergence
+    is the model mismatch's, not a numerical fault (a sweep would otherwise repeat it for every
+    such point). Only diverged episodes are looked at, so a batch that holds costs nothing."""
+    bad = []
+    for i in np.flatnonzero(diverged):
+        policy, params = results[i][2]
+        if policy.kind == "none" or policy.env_check == "ignore" or params == policy.nominal:
+            continue
+        radius = true_plant_radius(policy, params)
+        if radius >= 1.0:
+            bad.append((int(i), radius, policy.nominal, params))
+    if not bad:
+        return
+    first, radius, nominal, params = bad[0]
+    ep = episodes[first]
+    warnings.warn(
+        f"{len(bad)} of the {int(diverged.sum())} diverged episodes (of {len(episodes)}) have a true plant that "
+        f"their controller's sampled closed loop cannot hold (spectral radius >= 1, linearised at the origin): "
+        f"they diverged because the controller's nominal model differs from the true plant (the env's "
+        f"nominal_params from its params) beyond what its gains tolerate, not because of the integrator. The "
+        f"first, episode {first} ({ep.controller}, seed {ep.seed}): radius {radius:.6g}, "
+        f"{param_differences(nominal, params, 'nominal', 'true')}. controller_kwargs env_check='ignore' skips "
+        f"this check.", ModelMismatchWarning, stacklevel=3)
+
+
 def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefinitions):
     env, policy = _setup(ep)
     env.reset(seed=ep.seed)
@@ -297,7 +348,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
         # (j·record_every)·dt as before, into the block
         t = np.multiply(np.arange(0, m * record_every, record_every), ki["dt"], out=rec_t)
         trajectory = {"t": t, "x": rec_x, "y_d": rec_yd, "d": rec_d, "u": rec_u}
-    return metrics, trajectory
+    return metrics, trajectory, (policy, env.true_params)  # the controller and plant, for _warn_true_plants
 
 
 def default_workers() -> int:
@@ -319,6 +370,12 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
     :param workers: threads (default: all cores of this process); 1 runs in the calling thread.
     :param progress: True for a tqdm bar, or a function called with 1 after each episode.
     :param definitions: the metric windows (:class:`fjm_agents.metrics.MetricDefinitions`).
+
+    Each controller is built from its episode's env and ``controller_kwargs`` and checked against
+    it (:meth:`fjm_agents.policy.ReferencePolicy.check_env`): a ``dt``, ``u_max`` or ``measure``
+    in ``controller_kwargs`` other than the env's is a ``ValueError`` before any episode runs
+    (unless they hold ``env_check="warn"``), and the diverged episodes whose true plant their
+    controller's loop cannot hold get one :class:`fjm_agents.sampling.ModelMismatchWarning` at the end.
     """
     episodes = list(episodes)
     for ep in episodes:
@@ -332,6 +389,7 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be None or an integer >= 1, got {workers!r}")
     n_steps, record_every = int(n_steps), int(record_every)
+    _check_controllers(episodes)
     bar = None
     if progress is True:
         from tqdm.auto import tqdm
@@ -366,6 +424,7 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
     metrics = {name: table[:, j] for j, name in enumerate(METRICS)}
     metrics["diverged"] = metrics["diverged"] != 0.0
     metrics["steps"] = metrics["steps"].astype(np.int64)
+    _warn_true_plants(episodes, results, metrics["diverged"])
     trajectories = [r[1] for r in results] if record_every else None
     return BatchResult(episodes=episodes, metrics=metrics, trajectories=trajectories, wall_time=wall)
 

@@ -89,9 +89,10 @@ from fjm_gym._extras import require
 from fjm_gym.params import PAPER_PARAMS
 
 try:
+    from fjm_agents.sampling import ModelMismatchWarning as _ModelMismatchWarning
     from fjm_agents.sampling import SamplingWarning as _SamplingWarning
 except ImportError:  # a controller package without the sampling check
-    _SamplingWarning = None
+    _SamplingWarning = _ModelMismatchWarning = None
 
 __all__ = [
     "SEARCH_SPACES", "ROBUSTNESS_VARIANTS", "TUNING_SEED_START", "DIVERGED_RMS", "ROBUST_TORQUE_LIMIT", "TuningSet", "Evaluation",
@@ -273,7 +274,10 @@ def evaluate_gains(controller: str, gains: Mapping[str, Any], tuning_set: Tuning
     robustness, per_variant = "skipped", {}
     if tuning_set.robustness and all(v <= 0.0 for v in constraints.values()):
         eps = tuning_set.robustness_episodes(controller, gains)
-        rm = run_batch(eps, n, workers=workers).metrics
+        with warnings.catch_warnings():  # the variants are model mismatches on purpose, their divergences counted
+            if _ModelMismatchWarning is not None:
+                warnings.simplefilter("ignore", _ModelMismatchWarning)
+            rm = run_batch(eps, n, workers=workers).metrics
         with np.errstate(invalid="ignore"):
             rd = rm["diverged"] | ~(rm["rms_u_after"] <= ROBUST_TORQUE_LIMIT)
         per_variant = {v: int(sum(d for d, e in zip(rd, eps) if e.labels["variant"] == v)) for v in ROBUSTNESS_VARIANTS}
@@ -414,10 +418,11 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     with warnings.catch_warnings():
-        # Gains whose sampled loop is unstable are what the divergence constraint measures: the
-        # controllers' warning about them would only repeat it for every such trial.
+        # Gains whose sampled loop is unstable (on the nominal or a robustness variant's true plant) are
+        # what the divergence constraint measures: the warnings would only repeat it for every such trial.
         if _SamplingWarning is not None:
             warnings.simplefilter("ignore", _SamplingWarning)
+            warnings.simplefilter("ignore", _ModelMismatchWarning)
         # CMA-ES sees the constraints through the ranking of the values (see the module docstring)
         warnings.filterwarnings("ignore", message="Constraints have been set, but CmaEsSampler", category=UserWarning)
         study.optimize(objective, n_trials=n_trials, timeout=timeout, show_progress_bar=progress)

@@ -24,7 +24,7 @@ from fjm_gym.step_kernel import (
     packed_step,
 )
 
-__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array"]
+__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array", "check_seed"]
 
 #: Observation bounds of ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾``; a reference exceeding them is refused.
 REFERENCE_BOUND = np.array([1e2, 1e3, 1e4, 1e5, 1e6])
@@ -59,6 +59,21 @@ def _real_array(value: Any, name: str, shape_hint: str) -> np.ndarray:
     if kind not in "fiu":
         raise TypeError(f"{what}, got {value!r} (dtype {raw.dtype})")
     return raw.astype(np.float64, copy=False)
+
+
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """A reset's ``seed`` as Gymnasium takes it: None or an int >= 0 (a NumPy integer is taken
+    as the same int); ``TypeError`` for anything else (a bool, a float, a string, bytes, a
+    container), ``ValueError`` for a negative int, naming ``name``. Gymnasium's own check
+    (:func:`gymnasium.utils.seeding.np_random`) takes ``True`` as the seed 1 and raises its own
+    ``gymnasium.error.Error`` otherwise; every reset of the package's envs checks here first."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"{name} must be None or an int >= 0, got {seed!r} ({type(seed).__name__})")
+    if seed < 0:
+        raise ValueError(f"{name} must be None or an int >= 0, got {seed!r}")
+    return int(seed)
 
 
 def action_to_float(action: Any) -> float:
@@ -212,7 +227,9 @@ class FJMEnv(gym.Env):
     ``nominal_params``, ``disturbance``, ``d2_reading``, ``reference``, ``noise_std``, ``dt``,
     ``substeps``, ``x0``, ``x0_spread``, ``u_max``, ``effort_weight``, ``load_mass_ratio``,
     ``param_spread``, ``state_bound``); an unknown keyword, scenario or spec key, or a value out
-    of range (``substeps`` ≤ 10 000, at most 1000 terms in a spec) raises ``ValueError``, a value of
+    of range (``substeps`` ≤ 10 000, an RK4 step ``dt/substeps`` that does not resolve the true
+    plant's fastest mode, :data:`fjm_gym.scenarios.MAX_STEP_OMEGA`, at most 1000 terms in a spec)
+    raises ``ValueError``, a value of
     the wrong type (a bool or a string for a number) ``TypeError``, naming the argument. ``render_mode`` is ``"rgb_array"`` (400×400×3 uint8 frames: the link red, the
     reference green, the motor disc with a mark at θ) or ``"human"``; pygame (the ``render``
     extra) is imported only when rendering. Frames follow simulated time: a ``"human"`` window
@@ -224,11 +241,19 @@ class FJMEnv(gym.Env):
 
     ## Copies
 
-    ``copy.deepcopy``, ``copy.copy``, ``pickle`` and ``cloudpickle`` give an independent env in
-    the same state (plant, time, tables, RNG and its noise stream; through ``gym.make`` also the
-    wrappers' step count): it continues bit for bit like the original, also after a reset with a
-    seed. A copy of an env that has rendered draws with a renderer of its own, made at its first
-    ``render`` (``"human"``: pygame's one window per process, reopened if another env closed it).
+    ``copy.deepcopy``, ``copy.copy``, ``pickle`` and ``cloudpickle`` of the env give an independent
+    env in the same state (plant, time, tables, RNG and its noise stream): it continues bit for bit
+    like the original, also after a reset with a seed. Through ``gym.make``'s wrappers
+    ``copy.deepcopy``, ``pickle`` and ``cloudpickle`` do the same (with the wrappers' step count),
+    but ``copy.copy`` of the wrapper is Gymnasium's shallow copy: a new outer wrapper around the
+    *same* inner wrappers and env, so the two step one plant. Use ``copy.deepcopy``. That shallow
+    copy can neither be made deep nor warned of from here: ``copy.copy`` of a
+    :class:`gymnasium.wrappers.TimeLimit` calls no method of any wrapper or of this env (the env's
+    own ``__copy__`` is never reached), so only Gymnasium's wrapper classes could change it (a
+    change for every env in the process), or an outer wrapper of this package (which would change
+    the type ``gym.make`` returns); neither is done. A copy of an env that has rendered draws with
+    a renderer of its own, made at its first ``render`` (``"human"``: pygame's one window per
+    process, reopened if another env closed it).
 
     ## Version History
 
@@ -355,7 +380,7 @@ class FJMEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if options is not None and not isinstance(options, Mapping):
             raise TypeError(f"options must be a dict (keys 'x0', 'x0_spread') or None, got {options!r}")
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
         self._noise_tail = None  # draw_noise() starts the stream anew
         options = {} if options is None else dict(options)
         unknown = set(options) - {"x0", "x0_spread"}

@@ -15,6 +15,7 @@ from fjm_agents import AFCFC, CBC, RBCFC, make_policy
 from fjm_agents.closed_loop import simulate
 from fjm_agents.metrics import TABLE1, tracking_metrics
 from fjm_agents.reproduce import opposite_w1
+from fjm_agents.sampling import ModelMismatchWarning
 from fjm_agents.signals import SIGNALS
 from fjm_gym.disturbances import PAPER_DISTURBANCE
 from fjm_gym.params import PAPER_PARAMS
@@ -63,8 +64,8 @@ def test_cbc_steady_row_within_25_percent(table1_ours):
 
 
 def test_cbc_mse_row(table1_ours, table1_opposite_w1):
-    # With (1) and (51) as printed, the faithful CBC gives an MSE 1.69× Table 1's (the issue
-    # asked for 50 %). The analytic α̇_i are right (test_blocks), dt does not matter (< 0.1 %
+    # With (1) and (51) as printed, the faithful CBC gives an MSE 1.69× Table 1's (the
+    # reproduction's tolerance is 50 %). The analytic α̇_i are right (test_blocks), dt does not matter (< 0.1 %
     # from 1e-4 to 1e-5 s), nor does the d2 reading (< 0.1 %). What does: the MSE window
     # 0.4–2.4 s mixes the decaying start-up error with the forced 1 Hz oscillation due to w1,
     # and whether they add or cancel depends on the sign of w1. With w1 entering (1) with the
@@ -72,7 +73,7 @@ def test_cbc_mse_row(table1_ours, table1_opposite_w1):
     # is Table 1's to 3 digits and the RBCFC's within 0.3 %, while the steady rows (a sign
     # flip of a sinusoid) barely move. We keep the printed sign as the default (faithful to
     # the text) and assert: the printed sign within a factor 2 (the range the sign alone
-    # spans, 1.0×–1.7×), the opposite sign within the issue's 50 %, and that the opposite sign
+    # spans, 1.0×–1.7×), the opposite sign within the 50 % tolerance, and that the opposite sign
     # explains the gap (it is the closer of the two).
     paper = TABLE1["cbc"][1]
     printed, flipped = table1_ours["cbc"]["mse"], table1_opposite_w1["cbc"]["mse"]
@@ -150,7 +151,8 @@ def test_rbcfc_diverges_for_a_lighter_link():
     # diverges as fast. CBC and AFCFC, without the model-assisted observer, stay bounded there.
     light = PAPER_PARAMS.replace(M=0.7 * PAPER_PARAMS.M, I=0.7 * PAPER_PARAMS.I)
     for dt in (1e-4, 2e-5):
-        tr = episode("rbcfc", params=light, nominal_params=PAPER_PARAMS, dt=dt, n_steps=int(0.5 / dt))
+        with pytest.warns(ModelMismatchWarning, match="M 0.25 \\(nominal\\) vs 0.175 \\(true\\)"):  # predicted
+            tr = episode("rbcfc", params=light, nominal_params=PAPER_PARAMS, dt=dt, n_steps=int(0.5 / dt))
         assert tr.diverged and tr.t[-1] < 0.2, dt
     for name in ("cbc", "afcfc"):
         assert not episode(name, params=light, nominal_params=PAPER_PARAMS, n_steps=20_000).diverged
