@@ -25,25 +25,39 @@ The cache directory is the first usable of:
 Usable means: every directory of the packages' sources gets a cache directory that can be
 created and written. If a location set by a variable is not usable, or only 5 is, or none is
 (then nothing is cached: every process compiles anew), one :class:`KernelCacheWarning` says so.
+
+Processes may share a cache: the test suite's workers, the processes of a
+``SubprocVecEnv`` or of a sweep, each compiling on its first run. Numba's own index is read,
+extended and written back without a lock, and numbers its data files by the index's size, so two
+processes saving at once can lose an entry or leave one pointing at the other's code
+(:class:`SharedIndexDataCacheFile` locks the save and names each data file uniquely).
 """
 
 from __future__ import annotations
 
 import ast
+import contextlib
 import functools
 import hashlib
 import importlib.util
 import os
 import stat
 import tempfile
+import uuid
 import warnings
 from pathlib import Path
+from typing import Iterator
+
+try:
+    import fcntl
+except ImportError:  # Windows: numba's behaviour, without the lock
+    fcntl = None
 
 from numba.core import caching, config
 from numba.misc.appdirs import AppDirs
 
-__all__ = ["KernelCacheWarning", "ProjectCacheLocator", "CACHE_ROOT", "CACHING", "reached_sources", "stamp_of",
-           "sources_unchanged", "install"]
+__all__ = ["KernelCacheWarning", "ProjectCacheLocator", "SharedIndexDataCacheFile", "ProjectFunctionCache",
+           "project_cache", "CACHE_ROOT", "CACHING", "reached_sources", "stamp_of", "sources_unchanged", "install"]
 
 #: The packages whose kernels this locator caches (import names; the repository's ``agents/``
 #: folder is installed as ``fjm_agents``, see pyproject.toml).
@@ -325,6 +339,70 @@ class ProjectCacheLocator(caching._CacheLocator):
         if not CACHING or not os.path.realpath(py_file).startswith(_OURS):
             return None
         return cls(py_func, py_file)
+
+
+@contextlib.contextmanager
+def _locked(path: str) -> Iterator[None]:
+    """An exclusive lock of the file ``path`` (created if missing) across processes."""
+    if fcntl is None:
+        yield
+        return
+    with open(path, "a+b") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+class SharedIndexDataCacheFile(caching.IndexDataCacheFile):
+    """Numba's index and data files of one kernel, safe for processes that share them.
+
+    A save holds a lock on the index (``<index>.lock``) while it reads the index, writes the data
+    file and then the index: no save is lost, and no index entry is seen before its data. Each data
+    file gets a name of its own (numba's counts up from 1 and starts again after an edit, so a
+    process holding an older index could read another kernel's code under a reused name); the
+    files no entry of the index names any more are removed by the save. A load needs no lock:
+    files are replaced atomically and a name is never reused.
+    """
+
+    def save(self, key, data) -> None:
+        with _locked(self._index_path + ".lock"):
+            overloads = self._load_index()
+            data_name = overloads.get(key) or f"{self._index_name[:-len('.nbi')]}.{uuid.uuid4().hex[:16]}.nbc"
+            self._save_data(data_name, data)
+            overloads[key] = data_name
+            self._save_index(overloads)
+            self._remove_unnamed(set(overloads.values()))
+
+    def _remove_unnamed(self, named: set[str]) -> None:
+        prefix = self._index_name[:-len(".nbi")] + "."
+        try:
+            names = os.listdir(self._cache_path)
+        except OSError:
+            return
+        for name in names:
+            if name.startswith(prefix) and name.endswith(".nbc") and name not in named:
+                with contextlib.suppress(OSError):
+                    os.unlink(os.path.join(self._cache_path, name))
+
+
+class ProjectFunctionCache(caching.FunctionCache):
+    """Numba's per-kernel cache with :class:`SharedIndexDataCacheFile` as its files."""
+
+    def __init__(self, py_func) -> None:
+        super().__init__(py_func)
+        old = self._cache_file
+        self._cache_file = SharedIndexDataCacheFile(self._cache_path, old._index_name[:-len(".nbi")],
+                                                    old._source_stamp)
+
+
+def project_cache(py_func) -> ProjectFunctionCache | None:
+    """The cache of a kernel of :data:`PACKAGES` (None for another function, or without caching)."""
+    if not CACHING:
+        return None
+    cache = ProjectFunctionCache(py_func)
+    return cache if isinstance(cache._impl.locator, ProjectCacheLocator) else None
 
 
 def install() -> None:

@@ -14,7 +14,7 @@ from numba.extending import overload
 
 # Before any kernel is decorated: where they are cached, and a freshness stamp covering the
 # sources each kernel may inline or read (numba's own covers only the file defining it).
-from fjm_gym._cache import CACHING, reached_sources
+from fjm_gym._cache import CACHING, project_cache, reached_sources
 import fjm_gym._feedback  # noqa: F401  (registers the line on stderr while kernels compile)
 
 __all__ = ["njit", "njit_inline", "njit_parallel", "Kernel", "specialise", "placeholder"]
@@ -41,6 +41,9 @@ def _decorator(**options: Any) -> Callable:
         kernel = decorate(function)
         kernel.__class__ = Kernel  # the same object layout: numba's class with one method replaced
         kernel.decorator = wrap
+        cache = project_cache(function)  # safe for processes sharing the cache (fjm_gym._cache)
+        if cache is not None:
+            kernel._cache = cache
         return kernel
     return wrap
 

@@ -11,28 +11,10 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 
-def _worker_kernel_cache(worker: str) -> str:
-    """The kernel cache directory of pytest-xdist worker ``worker`` (``gw0``, ``gw1``, …): a
-    subdirectory ``xdist-<worker>`` of ``FJM_GYM_CACHE_DIR`` or ``NUMBA_CACHE_DIR`` if one is set,
-    else of ``tests/__pycache__`` (git ignores it).
-
-    Workers never share a cache: numba's cache index (``numba.core.caching.IndexDataCacheFile.save``)
-    is read, extended and written back without a lock, so two processes saving overloads of one
-    kernel at the same moment can leave an index entry pointing at the other overload's code
-    (https://github.com/numba/numba/issues/10128 reports such a race for gufuncs, as segfaults).
-    The names are stable, so a worker's cache is warm in the next run.
-
-    :param worker: the worker's id, ``PYTEST_XDIST_WORKER``.
-    """
-    base = (os.environ.get("FJM_GYM_CACHE_DIR") or os.environ.get("NUMBA_CACHE_DIR")
-            or os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__"))
-    return os.path.join(base, f"xdist-{worker}")
-
-
-# Before any test module imports fjm_gym (which reads the variable once, at import); subprocesses
-# started by the tests inherit it, so they share their worker's cache and stay serial with it.
-if os.environ.get("PYTEST_XDIST_WORKER"):
-    os.environ["FJM_GYM_CACHE_DIR"] = _worker_kernel_cache(os.environ["PYTEST_XDIST_WORKER"])
+# The workers of pytest-xdist and the processes the tests start share the kernel cache a user's
+# processes would use (FJM_GYM_CACHE_DIR if set, else beside the sources): its saves are locked
+# and its data files uniquely named (fjm_gym._cache.SharedIndexDataCacheFile), so a kernel one
+# worker compiled serves the other, as `fjm-compile` serves them all.
 
 
 @pytest.fixture

@@ -251,3 +251,43 @@ def test_cache_location_order(tmp_path):
     assert root == good and "temporary directory" in warning
     root, warning = choose_cache_root(sources, None, bad, bad, no_temp)
     assert root is None and "not cached" in warning and f"NUMBA_CACHE_DIR={bad}" in warning
+
+
+def test_a_shared_cache_never_serves_one_kernels_code_for_another(tmp_path):
+    # Two processes sharing a cache, written out step by step: A saved an overload and B read the
+    # index; the source changed and A saves another overload under the new stamp. Numba's files
+    # number their data from 1 again after a stale index, so the new code would land in the file
+    # B's index names: B would load it for the old overload. Ours name each file once.
+    from numba.core.caching import IndexDataCacheFile
+
+    from fjm_gym._cache import SharedIndexDataCacheFile
+
+    for cls, reused in ((IndexDataCacheFile, True), (SharedIndexDataCacheFile, False)):
+        folder = tmp_path / cls.__name__
+        folder.mkdir()
+        old = cls(str(folder), "kernel-1.py311", "stamp 1")
+        old.save(("sig a",), "code of a, stamp 1")
+        reader_index = old._load_index()  # process B, before the edit
+        new = cls(str(folder), "kernel-1.py311", "stamp 2")
+        new.save(("sig b",), "code of b, stamp 2")
+        served = old._load_data(reader_index[("sig a",)]) if (folder / reader_index[("sig a",)]).exists() else None
+        assert (served == "code of b, stamp 2") is reused, (cls.__name__, served)
+        assert new.load(("sig b",)) == "code of b, stamp 2" and new.load(("sig a",)) is None
+
+
+def test_processes_saving_into_one_cache_at_once_lose_no_entry(tmp_path):
+    # 4 processes × 25 saves of their own keys into one index, at the same time: every key is there
+    # and names its own data (numba's unlocked read-extend-write loses entries this way).
+    script = (
+        "import sys\nfrom fjm_gym._cache import SharedIndexDataCacheFile\n"
+        "f = SharedIndexDataCacheFile(sys.argv[1], 'kernel-1.py311', 'stamp')\n"
+        "for i in range(25):\n    f.save((sys.argv[2], i), f'{sys.argv[2]} {i}')\n")
+    env = {k: v for k, v in os.environ.items() if k not in _CACHE_VARIABLES}
+    env.update(PYTHONPATH=str(ROOT), FJM_GYM_QUIET="1")
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(tmp_path), f"p{n}"], env=env) for n in range(4)]
+    assert [p.wait(timeout=300) for p in procs] == [0] * 4
+    from fjm_gym._cache import SharedIndexDataCacheFile
+
+    f = SharedIndexDataCacheFile(str(tmp_path), "kernel-1.py311", "stamp")
+    assert {key: f.load(key) for key in f._load_index()} == {(f"p{n}", i): f"p{n} {i}" for n in range(4) for i in range(25)}
+    assert len(list(tmp_path.glob("kernel-1.py311.*.nbc"))) == 100
