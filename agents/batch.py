@@ -41,14 +41,16 @@ import numpy as np
 
 from fjm_agents import POLICIES, make_policy
 from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings
+from fjm_agents.memory import check_memory
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_constants, new_signals
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
+from fjm_gym.scenarios import MAX_SUBSTEPS
 
-__all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run_batch", "episode_grid", "METRICS",
-           "default_workers"]
+__all__ = ["Episode", "ResidualReplay", "RESIDUAL_CHANNELS", "BatchResult", "run_batch", "batch_memory", "episode_grid",
+           "METRICS", "default_workers", "EPISODE_BYTES"]
 
 _NO_RESIDUAL = np.zeros(1)  # the runner's residual input when there is none
 _NO_MEAS, _NO_SIGNALS = np.zeros((1, 4)), new_signals(1)  # the runner's measurement/signal recordings: not asked for
@@ -86,6 +88,8 @@ class Episode:
             raise ValueError(f"controller must be one of {allowed}, got {self.controller!r}")
         if self.controller == "none" and (self.residual.channel != "torque" or self.controller_kwargs):
             raise ValueError("controller='none' needs a torque residual and no controller_kwargs")
+        if not isinstance(self.scenario, str):
+            raise TypeError(f"scenario must be a scenario name (a str), got {type(self.scenario).__name__}")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer))):
             raise TypeError(f"seed must be an int or None, got {self.seed!r}")
         for name in ("config", "controller_kwargs", "labels"):
@@ -300,6 +304,47 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
     return metrics, trajectory
 
 
+#: Bytes per episode in Python beside its arrays: its result (the metrics record, the table's row)
+#: in :func:`run_batch`; with ``built=True`` in :func:`batch_memory`, the :class:`Episode` object
+#: and its row of :meth:`BatchResult.rows` too (measured: about 0.35, 0.45 and 0.75 KiB).
+EPISODE_BYTES = 512
+_BUILT_EPISODE_BYTES = 2048
+#: Bytes per control step: a recorded point (t, x, y_d, d, u: 9 float64), a noise row (4).
+_RECORDED_POINT_BYTES, _NOISE_ROW_BYTES = 9 * 8, 4 * 8
+
+
+def batch_memory(n_episodes: int, n_steps: int, record_every: int = 0, workers: int = 1, substeps: int = 1,
+                 built: bool = False) -> int:
+    """The memory (bytes) :func:`run_batch` allocates for ``n_episodes`` episodes, an upper estimate.
+
+    Kept for the whole batch: each episode's recording (``n_steps // record_every + 1`` points of
+    72 bytes) and metrics. Per worker thread, while its episode runs: a noise block (32 bytes per
+    step, counted as if every episode were noisy) and a time-only table (``(6·substeps + 7)·8``
+    bytes per step), of which the threads keep at most one more than they run.
+
+    :param n_episodes: episodes in the batch.
+    :param n_steps: control steps per episode.
+    :param record_every: :func:`run_batch`'s (0: metrics only).
+    :param workers: threads.
+    :param substeps: the largest RK4 sub-steps per control period among the episodes.
+    :param built: count the :class:`Episode` objects and their rows too (for a caller that has not
+        built them yet, e.g. a sweep).
+    """
+    running = max(1, min(workers, n_episodes))
+    tables = min(running + 1, n_episodes)
+    points = n_steps // record_every + 1 if record_every else 0
+    per_episode = points * _RECORDED_POINT_BYTES + EPISODE_BYTES + (_BUILT_EPISODE_BYTES if built else 0)
+    per_thread = (n_steps + 1) * _NOISE_ROW_BYTES
+    return (n_episodes * per_episode + running * per_thread
+            + tables * n_steps * time_terms_width(substeps) * 8)
+
+
+def _substeps(ep: Episode) -> int:
+    value = ep.config.get("substeps", 1)
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) and 1 <= value <= MAX_SUBSTEPS
+    return int(value) if ok else 1  # a bad value is the env's to refuse, with its own message
+
+
 def default_workers() -> int:
     """The number of cores this process may use."""
     try:
@@ -313,13 +358,22 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
               definitions: MetricDefinitions = PAPER_DEFINITIONS) -> BatchResult:
     """Simulate ``episodes`` in compiled code, in parallel over ``workers`` threads.
 
-    :param episodes: :class:`Episode` objects (see :func:`episode_grid`).
+    A batch whose memory (:func:`batch_memory`: the recordings, the time-only tables, the noise
+    blocks, the metrics) would exceed the memory bound (:func:`fjm_agents.memory.memory_bound`,
+    this machine's memory) is refused with a ``ValueError`` before any episode runs.
+
+    :param episodes: :class:`Episode` objects, a list or any iterable of them (see :func:`episode_grid`).
     :param n_steps: control steps per episode (100 000 = 10 s at 10 kHz).
-    :param record_every: record a trajectory point every this many steps (0: metrics only).
+    :param record_every: record a trajectory point every this many steps (0: metrics only); a
+        recorded point takes 72 bytes per episode.
     :param workers: threads (default: all cores of this process); 1 runs in the calling thread.
     :param progress: True for a tqdm bar, or a function called with 1 after each episode.
     :param definitions: the metric windows (:class:`fjm_agents.metrics.MetricDefinitions`).
     """
+    if isinstance(episodes, Episode):
+        raise TypeError("episodes must be an iterable of Episode objects, got one Episode: pass [episode]")
+    if isinstance(episodes, (str, bytes, Mapping)) or not isinstance(episodes, Iterable):
+        raise TypeError(f"episodes must be an iterable of Episode objects (e.g. a list), got {type(episodes).__name__}")
     episodes = list(episodes)
     for ep in episodes:
         if not isinstance(ep, Episode):
@@ -331,7 +385,17 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
     workers = default_workers() if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be None or an integer >= 1, got {workers!r}")
-    n_steps, record_every = int(n_steps), int(record_every)
+    if not (isinstance(progress, bool) or callable(progress)):
+        raise TypeError(f"progress must be True, False or a function called with 1 after each episode, "
+                        f"got {type(progress).__name__}")
+    if not isinstance(definitions, MetricDefinitions):
+        raise TypeError(f"definitions must be a fjm_agents.metrics.MetricDefinitions (e.g. PAPER_DEFINITIONS), "
+                        f"got {type(definitions).__name__}")
+    n_steps, record_every, workers = int(n_steps), int(record_every), int(workers)
+    if episodes:
+        needed = batch_memory(len(episodes), n_steps, record_every, workers, max(_substeps(ep) for ep in episodes))
+        check_memory(needed, f"run_batch of {len(episodes)} episode(s) with n_steps={n_steps}, record_every={record_every}",
+                     "give fewer n_steps, a larger record_every (0: metrics only) or fewer episodes per call")
     bar = None
     if progress is True:
         from tqdm.auto import tqdm

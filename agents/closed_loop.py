@@ -22,17 +22,25 @@ from fjm_agents.controller_kernels import KIND_IDS
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.policy import ReferencePolicy
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
-from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, Recording, new_closed_loop, new_signals
+from fjm_agents.memory import check_memory
+from fjm_agents.records import (
+    METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, SIGNALS_DTYPE, Recording, new_closed_loop, new_signals,
+)
 from fjm_gym._jit import njit, njit_inline
 from fjm_gym._views import borrow, borrow_matrix, borrow_row
 from fjm_gym.disturbances import disturbance_state_part
 from fjm_gym.dynamics import step_time_terms, time_terms_width
 from fjm_gym.step_kernel import disturbance_numerators, divide_disturbance_numerators, observe
 
-__all__ = ["run_closed_loop", "run_settings", "new_work", "simulate", "Trajectory", "MAX_STEPS", "METRICS"]
+__all__ = ["run_closed_loop", "run_settings", "new_work", "simulate", "Trajectory", "MAX_STEPS", "METRICS",
+           "SIMULATE_BYTES_PER_STEP"]
 
-#: Longest episode :func:`simulate` records (10⁷ control steps: 1000 s at 10 kHz, 3.7 GB).
+#: Longest episode :func:`simulate` records (10⁷ control steps: 1000 s at 10 kHz, 4.4 GB).
 MAX_STEPS = 10_000_000
+
+#: What :func:`simulate` allocates per control step (bytes): the recording's x, ref, d, u, meas
+#: (16 float64 columns) and signals (a record), the noise rows (4) and the time axis (1).
+SIMULATE_BYTES_PER_STEP = 8 * (4 + 5 + 2 + 1 + 4 + 4 + 1) + SIGNALS_DTYPE.itemsize
 
 #: The per-episode metrics, the fields of :data:`fjm_agents.records.METRICS_DTYPE` in their order
 #: (its table gives each one's unit and meaning). ``rms_u_after`` is the RMS of the torques
@@ -300,7 +308,10 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     :param env: an FJM-v0 env (``gym.make`` or :class:`fjm_gym.env.FJMEnv`); its RNG is used as
         ``env.step`` would use it.
     :param seed: reset seed.
-    :param n_steps: control steps (100 000 = 10 s at 10 kHz).
+    :param n_steps: control steps (100 000 = 10 s at 10 kHz), at most :data:`MAX_STEPS`; the
+        recording takes :data:`SIMULATE_BYTES_PER_STEP` bytes per step, and a run whose recording
+        exceeds the memory bound (:func:`fjm_agents.memory.memory_bound`, this machine's memory)
+        is refused before it starts.
     :param options: reset options.
     :returns: the :class:`Trajectory`; ``info["diverged_in"]`` is ``"controller"`` when the
         controller's torque became non-finite (the episode ends as diverged there, where
@@ -308,8 +319,10 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
         when the state left ``state_bound``, None otherwise.
     """
     if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or not 1 <= n_steps <= MAX_STEPS:
-        raise ValueError(f"n_steps must be an integer >= 1 and <= {MAX_STEPS} (the recording takes 370 bytes per "
-                         f"step), got {n_steps!r}")
+        raise ValueError(f"n_steps must be an integer >= 1 and <= {MAX_STEPS} (the recording takes "
+                         f"{SIMULATE_BYTES_PER_STEP} bytes per step), got {n_steps!r}")
+    check_memory((int(n_steps) + 1) * SIMULATE_BYTES_PER_STEP, f"simulate with n_steps={int(n_steps)}",
+                 f"the recording takes {SIMULATE_BYTES_PER_STEP} bytes per step: give fewer n_steps")
     if not isinstance(policy, ReferencePolicy):
         raise TypeError(f"policy must be a reference policy (RBCFC, CBC, AFCFC), got {type(policy).__name__}")
     base = getattr(env, "unwrapped", env)

@@ -20,7 +20,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PRESET_DIR", "available_presets", "load_preset", "preset_gains", "save_preset", "accepts_preset"]
+__all__ = ["PRESET_DIR", "available_presets", "load_preset", "preset_gains", "save_preset", "check_preset_name",
+           "accepts_preset"]
 
 #: Where the shipped presets live (package data).
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
@@ -73,10 +74,16 @@ def preset_gains(name: str, controller: str | None = None, directory: Path | Non
     return dict(load_preset(name, controller, directory)["gains"])
 
 
+def check_preset_name(name: str) -> None:
+    """Raise ``ValueError`` unless ``name`` can name a preset (a file name: letters, digits, ``.``,
+    ``_`` and ``-``, not starting with a punctuation mark)."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"preset name must match {_NAME.pattern} (letters, digits, '.', '_', '-'), got {name!r}")
+
+
 def save_preset(name: str, preset: Mapping[str, Any], directory: Path | None = None) -> Path:
     """Write ``preset`` (it must have ``controller`` and ``gains``) as ``directory/name.json``."""
-    if not isinstance(name, str) or not _NAME.match(name):
-        raise ValueError(f"preset name must match {_NAME.pattern}, got {name!r}")
+    check_preset_name(name)
     if not isinstance(preset.get("controller"), str) or not isinstance(preset.get("gains"), Mapping):
         raise ValueError("preset must have a 'controller' name and a 'gains' mapping")
     for key, value in preset["gains"].items():

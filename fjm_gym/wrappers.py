@@ -42,7 +42,7 @@ class SimTimeRecordVideo(RecordVideo):
     ``render_mode="human"`` both envs draw one frame per ``1/render_fps`` s of simulated time and
     pace the window in real time.
 
-    Needs the ``video`` extra (moviepy and pygame): ``pip install "fjm-gym[video]"``.
+    Needs the ``video`` extra (moviepy and pygame): ``pip install -e ".[video]"`` in the clone.
 
     :param env: an env with ``render_mode="rgb_array"`` whose unwrapped env has ``time``, the
         simulated time in seconds (FJM-v0, FJMResidual-v0 and FJMResidualTrain-v0 have it).
