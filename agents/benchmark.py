@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 import fjm_gym  # noqa: F401
+from fjm_agents._cli import integer, number, output_folder, require_extras
 from fjm_gym._extras import require
 from fjm_agents.heldout import HELDOUT_CASES, case_env_kwargs
 from fjm_agents.metrics import PAPER_DEFINITIONS
@@ -61,6 +62,7 @@ MANIFEST = POLICY_DIR / "manifest.json"
 TRANSIENT_END = PAPER_DEFINITIONS.mse_window[1]  # s: RMS values after this (Table 1's MSE window ends here)
 STEADY_START = PAPER_DEFINITIONS.steady_start  # s: steady max |e1| from here on, as in Table 1
 HF_CUTOFF = 50.0  # Hz: the "torque power above" column
+CONTROL_DT = 1e-4  # s: the held-out cases' control period (FJM-v0's)
 POLICY_KINDS = ("residual", "scratch")
 ALGOS = ("sac", "td3", "ppo")
 
@@ -128,14 +130,24 @@ def _case_episodes(controller: str, controller_kwargs: Mapping[str, Any] | None 
     return episodes
 
 
+def _check_duration(duration: Any) -> float:
+    """An episode length the figures can be taken from: at least 0.1 s after the transient."""
+    if isinstance(duration, bool) or not isinstance(duration, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(duration) or not duration >= TRANSIENT_END + 0.1:
+        raise ValueError(f"duration must be a finite number of seconds >= {TRANSIENT_END + 0.1:g} (the figures are "
+                         f"of t > {TRANSIENT_END:g} s), got {duration!r}")
+    return float(duration)
+
+
 def evaluate_classic(name: str, duration: float = 10.0, controller_kwargs: Mapping[str, Any] | None = None,
                      workers: int | None = None) -> dict[str, list[EpisodeResult]]:
     """Run a reference controller (``rbcfc``, ``cbc``, ``afcfc``; keyword arguments such as
     ``{"preset": "tuned-2Nm"}``) on every held-out case; ``{case: [result per seed]}``."""
     from fjm_agents.batch import run_batch
 
+    duration = _check_duration(duration)
     episodes = _case_episodes(name, controller_kwargs)
-    dt = 1e-4
+    dt = CONTROL_DT
     res = run_batch(episodes, int(round(duration / dt)), record_every=1, workers=workers)
     out: dict[str, list[EpisodeResult]] = {case: [] for case in HELDOUT_CASES}
     for i, ep in enumerate(episodes):
@@ -194,6 +206,7 @@ def evaluate_residual(model, base: str = "rbcfc", residual: str = "alpha1", dura
     from fjm_agents.batch import Episode, run_batch
     from fjm_agents.residual_env import FJMResidualEnv
 
+    duration = _check_duration(duration)
     cases = [(case, seed) for case, (_, _, seeds) in HELDOUT_CASES.items() for seed in seeds]
     envs = [FJMResidualEnv(base=base, residual=residual, **env_kwargs, **case_env_kwargs(case)) for case, _ in cases]
     obs = np.stack([env.reset(seed=seed)[0] for env, (_, seed) in zip(envs, cases)])
@@ -241,7 +254,15 @@ def evaluate_residual(model, base: str = "rbcfc", residual: str = "alpha1", dura
     return out, trace
 
 
-def _check_zip(path: Path) -> None:
+#: The module of each algorithm's policy class, as an SB3 zip records it (``data``'s
+#: ``policy_class``): what tells a SAC model from a TD3 or PPO one before it is loaded.
+_POLICY_MODULES = {"sac": ("stable_baselines3.sac.policies",), "td3": ("stable_baselines3.td3.policies",),
+                   "ppo": ("stable_baselines3.common.policies", "stable_baselines3.ppo.policies")}
+
+
+def _check_zip(path: Path, algo: str | None = None) -> None:
+    """``path`` is an intact zip holding an SB3 model (of ``algo`` when given, as its saved policy
+    class says); raises naming the file and what is wrong."""
     if not path.is_file():
         raise FileNotFoundError(f"policy file {path} (listed in the manifest) does not exist")
     if not zipfile.is_zipfile(path):
@@ -249,55 +270,101 @@ def _check_zip(path: Path) -> None:
                          "restore it from the repository or retrain it with the manifest's command")
     with zipfile.ZipFile(path) as zf:
         bad = zf.testzip()
-    if bad is not None:
-        raise ValueError(f"policy file {path} is corrupt (member {bad!r} fails its CRC); restore or retrain it")
+        if bad is not None:
+            raise ValueError(f"policy file {path} is corrupt (member {bad!r} fails its CRC); restore or retrain it")
+        if "data" not in zf.namelist():
+            raise ValueError(f"policy file {path} is a zip but not an SB3 model (it has no 'data' member, the "
+                             f"model's saved settings; it holds {sorted(zf.namelist())[:5]})")
+        try:
+            data = json.loads(zf.read("data"))
+        except ValueError:
+            raise ValueError(f"policy file {path} is not an SB3 model (its 'data' member is not SB3's JSON)") from None
+    module = (data.get("policy_class") or {}).get("__module__") if isinstance(data, Mapping) else None
+    if algo is not None and isinstance(module, str):
+        held = [a for a, modules in _POLICY_MODULES.items() if module in modules]
+        if held and algo not in held:
+            raise ValueError(f"policy file {path} holds a {held[0].upper()} model (policy class from {module}), "
+                             f"but its entry says algo {algo!r}: give \"algo\": \"{held[0]}\"")
 
 
 def read_manifest(manifest: Path = MANIFEST) -> list[dict[str, Any]]:
-    """The manifest's policy entries, validated (required keys, kinds, algorithms, files)."""
+    """The manifest's policy entries, validated (required keys, kinds, algorithms, files: each an
+    SB3 model of the entry's algorithm)."""
     manifest = Path(manifest)
     if not manifest.is_file():
         raise FileNotFoundError(f"no policy manifest at {manifest}: the learned rows need it "
                                 "(run fjm-benchmark --no-learned for the classic rows only)")
     try:
         data = json.loads(manifest.read_text())
-    except json.JSONDecodeError as exc:
+    except ValueError as exc:
         raise ValueError(f"policy manifest {manifest} is not valid JSON: {exc}") from exc
     entries = data.get("policies") if isinstance(data, Mapping) else None
     if not isinstance(entries, list):
         raise ValueError(f"policy manifest {manifest} must hold {{'policies': [...]}}")
     for j, entry in enumerate(entries):
-        where = f"policy manifest {manifest}, entry {j}"
+        where = _where(manifest, j, entry)
         if not isinstance(entry, Mapping) or not all(k in entry for k in ("file", "kind", "algo")):
             raise ValueError(f"{where}: needs 'file', 'kind' and 'algo', got {entry!r}")
+        if not isinstance(entry["file"], str) or not entry["file"]:
+            raise ValueError(f"{where}: file must be the name of a zip beside the manifest, got {entry['file']!r}")
         if entry["kind"] not in POLICY_KINDS:
             raise ValueError(f"{where}: kind must be one of {POLICY_KINDS}, got {entry['kind']!r}")
         if entry["algo"] not in ALGOS:
             raise ValueError(f"{where}: algo must be one of {ALGOS}, got {entry['algo']!r}")
-        _check_zip(manifest.parent / entry["file"])
+        try:
+            _check_zip(manifest.parent / entry["file"], entry["algo"])
+        except FileNotFoundError as exc:
+            raise FileNotFoundError(f"{where}: {exc}") from None
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
     return entries
+
+
+def _where(manifest: Path, j: int, entry: Any) -> str:
+    """How an error names a manifest entry: the manifest, the entry's index and its file."""
+    file = entry.get("file") if isinstance(entry, Mapping) else None
+    return f"policy manifest {manifest}, entry {j}" + (f" ({file!r})" if isinstance(file, str) else "")
 
 
 def load_shipped(kind: str = "residual", manifest: Path = MANIFEST) -> list[tuple[str, object, dict]]:
     """The policies of ``kind`` (``residual`` or ``scratch``) in ``manifest``, loaded:
-    ``(file, model, entry)``. A missing manifest or policy file, or a damaged zip, raises."""
+    ``(file, model, entry)``. A missing manifest or policy file, a damaged zip, a file that is
+    not an SB3 model of the entry's algorithm, or a model whose observation or action does not
+    fit the entry's FJMResidual-v0 raises, naming the entry."""
     sb3 = require("train", "stable_baselines3")
     PPO, SAC, TD3 = sb3.PPO, sb3.SAC, sb3.TD3
+    from fjm_agents.residual_env import FJMResidualEnv
 
     if kind not in POLICY_KINDS:
         raise ValueError(f"kind must be one of {POLICY_KINDS}, got {kind!r}")
     algos = {"sac": SAC, "td3": TD3, "ppo": PPO}
     manifest = Path(manifest)
     out = []
-    for entry in read_manifest(manifest):
-        if entry["kind"] == kind:
-            path = manifest.parent / entry["file"]
-            try:
-                model = algos[entry["algo"]].load(path, device="cpu")
-            except (zipfile.BadZipFile, EOFError, KeyError) as exc:
-                raise ValueError(f"policy file {path} cannot be loaded as an SB3 {entry['algo'].upper()} model "
-                                 f"(truncated or corrupt?): {exc}") from exc
-            out.append((entry["file"], model, dict(entry)))
+    spaces: dict[str, tuple] = {}
+    for j, entry in enumerate(read_manifest(manifest)):
+        if entry["kind"] != kind:
+            continue
+        where = _where(manifest, j, entry)
+        path = manifest.parent / entry["file"]
+        try:
+            model = algos[entry["algo"]].load(path, device="cpu")
+        except Exception as exc:  # SB3 raises what the file's contents make it raise
+            raise ValueError(f"{where}: policy file {path} cannot be loaded as an SB3 {entry['algo'].upper()} model "
+                             f"(truncated or corrupt?): {type(exc).__name__}: {exc}") from exc
+        try:
+            kw = policy_env_kwargs(entry)
+            key = json.dumps(kw, sort_keys=True, default=str)
+            if key not in spaces:
+                env = FJMResidualEnv(**kw)
+                spaces[key] = (env.observation_space.shape, env.action_space.shape)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: FJMResidual-v0 rejects the entry's settings: {exc}") from exc
+        held = (model.observation_space.shape, model.action_space.shape)
+        if held != spaces[key]:
+            raise ValueError(f"{where}: the model observes {held[0]} and acts {held[1]}, but FJMResidual-v0 with the "
+                             f"entry's settings {kw} observes {spaces[key][0]} and acts {spaces[key][1]}: the entry's "
+                             "base, residual or observation is not the one the model was trained with")
+        out.append((entry["file"], model, dict(entry)))
     return out
 
 
@@ -390,20 +457,39 @@ def _fmt(values: Sequence[float], digits: int = 3) -> str:
     return f"{np.mean(values):.{digits}g}" + (f" ± {np.std(values):.2g}" if len(values) > 1 else "")
 
 
+def _episodes_per_suite() -> int:
+    return sum(len(seeds) for _, _, seeds in HELDOUT_CASES.values())
+
+
 def main(argv: list[str] | None = None) -> int:
+    from fjm_agents.batch import batch_memory, default_workers
+    from fjm_agents.memory import check_memory
+
     parser = argparse.ArgumentParser(prog="fjm-benchmark", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="benchmark_results", help="output folder (default: benchmark_results)")
-    parser.add_argument("--duration", type=float, default=10.0, help="episode length in s (default: 10)")
+    parser.add_argument("--out", type=output_folder, default="benchmark_results",
+                        help="output folder, created if missing (default: benchmark_results)")
+    parser.add_argument("--duration", type=number(STEADY_START, low_open=True), default=10.0,
+                        help=f"episode length in s, > {STEADY_START:g} (the steady stage starts there; default: 10); "
+                             "every episode is recorded at every 0.1 ms step, within the memory bound")
     parser.add_argument("--no-learned", action="store_true", help="evaluate the classic controllers only")
     parser.add_argument("--manifest", default=str(MANIFEST), help="policy manifest (default: the shipped one)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    parser.add_argument("--workers", type=int, default=None, help="simulator threads (default: all cores)")
+    parser.add_argument("--workers", type=integer(1), default=None, help="simulator threads (default: all cores)")
     args = parser.parse_args(argv)
-    if args.duration <= STEADY_START:
-        parser.error(f"--duration must exceed {STEADY_START} s (the steady stage starts there)")
-    if not args.no_plots:  # before any work: the plots need the plots extra (matplotlib)
-        require("plots", "matplotlib")
+    n_steps = int(round(args.duration / CONTROL_DT))
+    n_episodes = _episodes_per_suite()
+    # one suite recorded at every step at a time; a learned one also holds its residual per step (twice)
+    needed = batch_memory(n_episodes, n_steps, 1, args.workers or default_workers()) + \
+        (0 if args.no_learned else n_episodes * n_steps * 16)
+    try:
+        check_memory(needed, f"--duration {args.duration:g} ({n_episodes} held-out episodes of {n_steps} steps, "
+                     "recorded at every step)", "give a shorter --duration")
+    except ValueError as exc:
+        parser.error(str(exc))
+    # before any work: every extra the run needs, named at once
+    require_extras(parser, ([] if args.no_plots else [("plots", "matplotlib")])
+                   + ([] if args.no_learned else [("train", "stable_baselines3"), ("train", "torch")]))
     t0 = time.perf_counter()
     learned = []
     if not args.no_learned:

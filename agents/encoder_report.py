@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from fjm_agents._cli import integer, output_folder
+
 __all__ = ["VARIANTS", "encoder_config", "comparison_episodes", "sweep_episodes", "tuning_episodes",
            "sensitivity_episodes", "main"]
 
@@ -220,8 +222,9 @@ def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m fjm_agents.encoder_report", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default="docs/hardware/encoders", help="output folder (default docs/hardware/encoders)")
-    parser.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
+    parser.add_argument("--out", type=output_folder, default="docs/hardware/encoders",
+                        help="output folder (default docs/hardware/encoders)")
+    parser.add_argument("--workers", type=integer(1), default=None, help="threads (default: all cores)")
     parser.add_argument("--skip-tuning", action="store_true", help="leave out grid (c) (the slowest part)")
     args = parser.parse_args(argv)
     from fjm_agents.batch import run_batch

@@ -33,7 +33,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from fjm_gym._extras import require
+from fjm_agents._cli import integer, number, output_folder, require_extras
 
 _T_IMPORT = time.perf_counter()
 
@@ -277,26 +277,42 @@ def _process_wall_time() -> float:
         return time.perf_counter() - _T_IMPORT
 
 
+#: The control period of every run (s): the scenarios' dt.
+_DT = 1e-4
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line, checked: a bad value, a run that would not fit in memory or a missing
+    extra is a one-line error (exit status 2) before any work."""
+    from fjm_agents.closed_loop import MAX_STEPS, SIMULATE_BYTES_PER_STEP
+    from fjm_agents.memory import check_memory
+
     p = argparse.ArgumentParser(prog="fjm-reproduce", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="paper_results", help="output folder (default: paper_results/)")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated time of every run in s (default: 10)")
-    p.add_argument("--seed", type=int, default=0, help="reset seed (draws the Section 5.1 noise; default: 0)")
+    p.add_argument("--out", type=output_folder, default="paper_results",
+                   help="output folder, created if missing (default: paper_results/)")
+    p.add_argument("--duration", type=number(0, MAX_STEPS * _DT, low_open=True), default=10.0,
+                   help=f"simulated time of every run in s, at most {MAX_STEPS * _DT:g} (default: 10); each run "
+                        f"records {SIMULATE_BYTES_PER_STEP} bytes per 0.1 ms step")
+    p.add_argument("--seed", type=integer(0), default=0, help="reset seed (draws the Section 5.1 noise; default: 0)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the AFCFC sensitivity runs")
-    p.add_argument("--npz-stride", type=int, default=10,
+    p.add_argument("--npz-stride", type=integer(1), default=10,
                    help="keep every n-th control step in the .npz files (default: 10, i.e. 1 kHz; 1: all)")
-    p.add_argument("--max-points", type=int, default=5000, help="at most this many points per plotted line")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="parallel episodes (threads)")
+    p.add_argument("--max-points", type=integer(4), default=5000, help="at most this many points per plotted line")
+    p.add_argument("--workers", type=integer(1), default=min(2, os.cpu_count() or 1), help="parallel episodes (threads)")
     args = p.parse_args(argv)
-    if not (math.isfinite(args.duration) and args.duration > 0):
-        p.error(f"--duration must be a finite number of seconds > 0, got {args.duration}")
-    for name in ("npz_stride", "workers"):
-        if getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    if args.max_points < 4:
-        p.error(f"--max-points must be >= 4, got {args.max_points}")
+    n_steps = max(1, int(round(args.duration / _DT)))
+    # the kept runs' recordings stay until the end, beside those of the runs in flight
+    try:
+        check_memory((len(KEPT) + args.workers) * (n_steps + 1) * SIMULATE_BYTES_PER_STEP,
+                     f"--duration {args.duration:g} with --workers {args.workers}",
+                     f"{len(KEPT)} recordings are kept and one runs per worker, {SIMULATE_BYTES_PER_STEP} bytes per "
+                     "step each: give a shorter --duration or fewer --workers")
+    except ValueError as exc:
+        p.error(str(exc))
+    if not args.no_figures:  # before any work: the figures need the plots extra (matplotlib)
+        require_extras(p, [("plots", "matplotlib")])
     return args
 
 
@@ -304,8 +320,6 @@ def reproduce(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the reproduction with command-line arguments ``argv``; return
     ``{"results": {key: Outcome}, "tables": {name: csv records}, "files": [...], "wall_time": s}``."""
     args = parse_args(argv)
-    if not args.no_figures:  # before any work: the figures need the plots extra (matplotlib)
-        require("plots", "matplotlib")
     from tqdm import tqdm
 
     import fjm_agents.closed_loop  # noqa: F401  (imported once here, not concurrently by the worker threads)

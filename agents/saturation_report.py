@@ -32,7 +32,8 @@ import numpy as np
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents.afcfc import AFCFC
 from fjm_agents.cbc import CBC
-from fjm_agents.closed_loop import Trajectory, simulate
+from fjm_agents._cli import integer, output_folder, require_extras
+from fjm_agents.closed_loop import MAX_STEPS, Trajectory, simulate
 from fjm_agents.heldout import HELDOUT_CASES, case_env_kwargs
 from fjm_agents.rbcfc import RBCFC
 from fjm_gym._extras import require
@@ -166,10 +167,12 @@ def write_startup_figure(aware: dict[float, Trajectory], path: Path, until: floa
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m fjm_agents.saturation_report", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default="docs/hardware/saturation", help="output folder")
-    parser.add_argument("--steps", type=int, default=100_000, help="control steps per run (10 kHz: 100000 = 10 s)")
+    parser.add_argument("--out", type=output_folder, default="docs/hardware/saturation", help="output folder")
+    parser.add_argument("--steps", type=integer(1, MAX_STEPS), default=100_000,
+                        help=f"control steps per run (10 kHz: 100000 = 10 s; at most {MAX_STEPS})")
     parser.add_argument("--no-encoders", action="store_true", help="skip the encoders + torque limit table")
     args = parser.parse_args(argv)
+    require_extras(parser, [("plots", "matplotlib")])  # before any work: the figure is drawn after the first table
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows, aware = run_saturation_table(args.steps)

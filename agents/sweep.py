@@ -30,12 +30,14 @@ misspelt name, a bad value, a full-state controller on ``measure="encoders"``) i
 error naming it.
 
 A sweep of more than 10 000 episodes (``MAX_EPISODES``) is refused, with its size, unless
-``--yes`` or a larger ``--max-episodes`` is given; an empty entry in a list (``1,,2``,
-``--controllers ,``) is an error.
+``--yes`` or a larger ``--max-episodes`` is given, and so is a sweep whose memory (its episodes,
+their rows and the batch simulator's tables, :func:`fjm_agents.batch.batch_memory`) exceeds the
+memory bound (:mod:`fjm_agents.memory`: this machine's memory), whatever ``--yes`` says; an empty
+entry in a list (``1,,2``, ``--controllers ,``) is an error. Every flag is checked before any work.
 
 The controllers keep the nominal (paper's) model: only the true plant changes. Episodes run on
 all local cores (threads over the compiled kernel), or as Ray tasks on an existing cluster with
-``--ray-address`` (``pip install "fjm-gym[ray]"``; every node needs fjm-gym installed).
+``--ray-address`` (the ray extra, ``pip install -e ".[ray]"`` in the clone; every node needs fjm-gym installed).
 
 Writes into ``--out``: ``sweep.csv`` (one row per episode: the parameters, controller, seed and
 the metrics of :data:`fjm_agents.batch.METRICS`), ``steady_max_vs_<parameter>.png`` and
@@ -48,14 +50,16 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fjm_agents._cli import integer, number, output_folder, require_extras
 from fjm_gym._extras import MissingExtraError, require
 
 __all__ = ["PARAMETERS", "parse_values", "sweep_points", "build_episodes", "check_controllers", "run_sweep", "write_csv",
@@ -88,8 +92,52 @@ BASE_SCENARIOS = ("paper", "paper-noise", "saturation", "hardware")  # those wit
 CONTROLLERS = ("rbcfc", "cbc", "afcfc")
 
 
+def _check_type(name: str, value: Any, types: type | tuple[type, ...], what: str) -> None:
+    """A TypeError naming the argument ``name`` unless ``value`` is one of ``types``."""
+    if not isinstance(value, types):
+        raise TypeError(f"{name} must be {what}, got {type(value).__name__} {value!r}")
+
+
+def _check_count(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer >= {low}, got {type(value).__name__} {value!r}")
+    if value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _names(name: str, value: Any) -> list[str]:
+    """A sequence of strings (a lone string is refused: it is not a list of its letters)."""
+    if isinstance(value, str) or not isinstance(value, Iterable):
+        raise TypeError(f"{name} must be a list of names, got {type(value).__name__} {value!r}")
+    value = list(value)
+    for item in value:
+        _check_type(name, item, str, "a list of names")
+    return value
+
+
+def _check_rows(rows: Any) -> None:
+    if isinstance(rows, (str, bytes, Mapping)) or not isinstance(rows, Sequence) or \
+            not all(isinstance(r, Mapping) for r in rows):
+        raise TypeError(f"rows must be a list of dicts (run_sweep's rows), got {type(rows).__name__}")
+
+
+def _check_episodes(episodes: Any) -> list:
+    from fjm_agents.batch import Episode
+
+    if isinstance(episodes, (str, bytes, Mapping)) or not isinstance(episodes, Iterable):
+        raise TypeError(f"episodes must be a list of Episode objects (build_episodes makes them), "
+                        f"got {type(episodes).__name__}")
+    episodes = list(episodes)
+    for ep in episodes:
+        _check_type("episodes", ep, Episode, "a list of Episode objects (build_episodes makes them)")
+    return episodes
+
+
 def parse_values(text: str, name: str) -> list[float] | tuple[float, float]:
     """``"a,b,c"`` -> ``[a, b, c]``; ``"lo:hi"`` -> ``(lo, hi)`` (a range, for ``--sample``)."""
+    _check_type("text", text, str, "a string such as '0.5,1,2' or '0.5:2'")
+    _check_type("name", name, str, "the option's name, a string")
     try:
         if ":" in text:
             lo, hi = (float(v) for v in text.split(":"))
@@ -117,9 +165,17 @@ def sweep_points(values: dict[str, list[float] | tuple[float, float]], sample: i
     :param seed: seed of the random points.
     """
     names = list(PARAMETERS)
+    _check_type("values", values, Mapping, "a dict of parameter name -> list of values or (low, high)")
+    sample = _check_count("sample", sample, 0)
+    seed = _check_count("seed", seed, 0)
     unknown = set(values) - set(names)
     if unknown:
         raise ValueError(f"unknown sweep parameter(s) {sorted(unknown)}; allowed: {names}")
+    for n, v in values.items():
+        ok = isinstance(v, (list, tuple)) and len(v) > 0 and all(
+            isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) for x in v)
+        if not ok or (isinstance(v, tuple) and len(v) != 2):
+            raise TypeError(f"values[{n!r}] must be a non-empty list of numbers or a (low, high) tuple, got {v!r}")
     full = {n: values.get(n, [PARAMETERS[n][1]]) for n in names}
     if sample:
         rng = np.random.default_rng(seed)
@@ -139,6 +195,8 @@ def sweep_points(values: dict[str, list[float] | tuple[float, float]], sample: i
 
 
 def _check_point(point: dict[str, float]) -> None:
+    if not isinstance(point, Mapping) or set(point) != set(PARAMETERS):
+        raise TypeError(f"points must be dicts with the keys {list(PARAMETERS)} (sweep_points makes them), got {point!r}")
     for name in ("load_mass_ratio", "stiffness_ratio"):
         if not point[name] > 0:
             raise ValueError(f"{PARAMETERS[name][0]} values must be > 0, got {point[name]}")
@@ -174,6 +232,19 @@ def build_episodes(points: Sequence[dict[str, float]], controllers: Sequence[str
     from fjm_gym.scenarios import make_config
     from fjm_gym.sensors import check_measure
 
+    if isinstance(points, Mapping) or not isinstance(points, Sequence):
+        raise TypeError(f"points must be a list of parameter dicts (sweep_points makes them), got {type(points).__name__}")
+    controllers = _names("controllers", controllers)
+    if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Iterable):
+        raise TypeError(f"seeds must be a list (or range) of integer seeds, got {type(seeds).__name__} {seeds!r}")
+    seeds = list(seeds)
+    for seed in seeds:
+        _check_count("seeds", seed, 0)
+    _check_type("scenario", scenario, str, f"one of {BASE_SCENARIOS}")
+    swept = _names("swept", swept)
+    unknown = set(swept) - set(PARAMETERS)
+    if unknown:
+        raise ValueError(f"swept must name parameters among {list(PARAMETERS)}, got {sorted(unknown)}")
     if scenario not in BASE_SCENARIOS:
         raise ValueError(f"scenario must be one of {BASE_SCENARIOS} (no per-reset randomisation), got {scenario!r}")
     if measure is not None:
@@ -235,6 +306,7 @@ def check_controllers(episodes: Sequence) -> None:
     """
     from fjm_agents.batch import run_batch
 
+    episodes = _check_episodes(episodes)
     firsts: dict[tuple, Any] = {}
     for ep in episodes:
         sensors = tuple(ep.config.get(name) for name in ("measure", *_COUNTS, "noise_std"))
@@ -267,12 +339,18 @@ def _run_chunk(episodes: list, n_steps: int) -> dict[str, np.ndarray]:
     return run_batch(episodes, n_steps, workers=1).metrics
 
 
+def _connect_ray(address: str):
+    """Ray (the ray extra), connected to the cluster at ``address``."""
+    ray = require("ray", "ray")
+    ray.init(address=address, ignore_reinit_error=True)
+    return ray
+
+
 def _run_on_ray(episodes: list, n_steps: int, address: str, chunk: int, bar: Any) -> dict[str, np.ndarray]:
     try:
-        ray = require("ray", "ray")
+        ray = _connect_ray(address)
     except MissingExtraError as exc:
         raise SystemExit(f"fjm-sweep --ray-address: {exc}") from None
-    ray.init(address=address, ignore_reinit_error=True)
     task = ray.remote(num_cpus=1)(_run_chunk)
     chunks = [episodes[i:i + chunk] for i in range(0, len(episodes), chunk)]
     refs = [task.remote(c, n_steps) for c in chunks]
@@ -290,11 +368,23 @@ def _run_on_ray(episodes: list, n_steps: int, address: str, chunk: int, bar: Any
 
 def run_sweep(episodes: list, n_steps: int, workers: int | None = None, ray_address: str | None = None,
               chunk: int = 50) -> tuple[list[dict[str, Any]], float]:
-    """Run the episodes with a progress bar; returns one row per episode and the wall time (s)."""
+    """Run the episodes with a progress bar; returns one row per episode and the wall time (s).
+
+    :param episodes: from :func:`build_episodes`.
+    :param n_steps: control steps per episode.
+    :param workers: local threads (None: all cores).
+    :param ray_address: an existing Ray cluster's address (None: run locally).
+    :param chunk: episodes per Ray task.
+    """
     from tqdm.auto import tqdm
 
     from fjm_agents.batch import BatchResult, run_batch
 
+    episodes = _check_episodes(episodes)
+    if ray_address is not None:
+        _check_type("ray_address", ray_address, str, "None or a Ray cluster's address ('auto', 'ray://…')")
+        chunk = _check_count("chunk", chunk, 1)
+        _check_count("n_steps", n_steps, 1)
     start = time.perf_counter()
     with tqdm(total=len(episodes), unit="episode", desc="sweep") as bar:
         if ray_address:
@@ -315,6 +405,8 @@ CSV_COLUMNS = ("episode", "controller", "seed", *PARAMETERS, "t_s", "mse", "stea
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
     """``sweep.csv``: the columns :data:`CSV_COLUMNS`, one row per episode."""
+    _check_rows(rows)
+    _check_type("path", path, (str, os.PathLike), "a file path")
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS, extrasaction="ignore")
         writer.writeheader()
@@ -326,6 +418,12 @@ def plot_sweep(rows: list[dict[str, Any]], parameter: str, metric: str, path: Pa
     """``metric`` against ``parameter`` for each controller: the median over the other parameters
     and the seeds with its min–max band (a grid), or every episode (a random sample). Diverged
     episodes have no metric: they are counted in the legend and marked × along the top edge."""
+    _check_rows(rows)
+    if parameter not in PARAMETERS:
+        raise ValueError(f"parameter must be one of {list(PARAMETERS)}, got {parameter!r}")
+    if metric not in ("steady_max", "mse"):
+        raise ValueError(f"metric must be 'steady_max' or 'mse', got {metric!r}")
+    _check_type("path", path, (str, os.PathLike), "a file path")
     require("plots", "matplotlib").use("Agg")
     plt = require("plots", "matplotlib.pyplot")
 
@@ -365,7 +463,12 @@ def plot_sweep(rows: list[dict[str, Any]], parameter: str, metric: str, path: Pa
     plt.close(fig)
 
 
-def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+#: Bytes per point of a sweep in Python (its dict, its episodes' config and labels), beside its
+#: episodes (:func:`fjm_agents.batch.batch_memory` with ``built=True``).
+_POINT_BYTES = 4096
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fjm-sweep", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     for name, (option, default) in PARAMETERS.items():
@@ -374,10 +477,11 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                  f"(with --sample); default: the scenario's (paper: {default:g})"
                                  + (f"; {_OFF[name]:g}: none" if name in _OFF else ""))
     parser.add_argument("--controllers", default="rbcfc,cbc,afcfc", help="comma-separated: rbcfc, cbc, afcfc")
-    parser.add_argument("--seeds", type=int, default=1, help="seeds 0 … N−1 per point and controller (default 1)")
-    parser.add_argument("--sample", type=int, default=0, help="N random points instead of the grid")
-    parser.add_argument("--sample-seed", type=int, default=0, help="seed of the random points")
-    parser.add_argument("--duration", type=float, default=10.0, help="seconds per episode (default 10)")
+    parser.add_argument("--seeds", type=integer(1), default=1, help="seeds 0 … N−1 per point and controller (default 1)")
+    parser.add_argument("--sample", type=integer(0), default=0, help="N random points instead of the grid")
+    parser.add_argument("--sample-seed", type=integer(0), default=0, help="seed of the random points (>= 0)")
+    parser.add_argument("--duration", type=number(0, MAX_DURATION, low_open=True), default=10.0,
+                        help=f"seconds per episode, at most {MAX_DURATION:g} (default 10)")
     parser.add_argument("--scenario", default="paper", choices=BASE_SCENARIOS, help="the FJM-v0 scenario swept around")
     parser.add_argument("--measure", default=None, choices=("full", "encoders"),
                         help="what is measured: the four states, or the link and motor angles only (the RBCFC then "
@@ -387,51 +491,59 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="keyword options of every controller of --controllers, a JSON object, e.g. "
                              "'{\"observer\": \"eso\", \"observer_bandwidth\": [350, 200]}' or "
                              "'{\"saturation\": \"aware\"}' (RBCFC) or '{\"preset\": \"tuned-2Nm\"}'")
-    parser.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
-    parser.add_argument("--workers", type=int, default=None, help="local threads (default: all cores)")
+    parser.add_argument("--out", type=output_folder, default="runs/sweep",
+                        help="output directory, created if missing (default runs/sweep)")
+    parser.add_argument("--workers", type=integer(1), default=None, help="local threads (default: all cores)")
     parser.add_argument("--ray-address", default=None, help="address of an existing Ray cluster ('auto', 'ray://…')")
-    parser.add_argument("--ray-chunk", type=int, default=50, help="episodes per Ray task (default 50)")
-    parser.add_argument("--max-episodes", type=int, default=MAX_EPISODES,
+    parser.add_argument("--ray-chunk", type=integer(1), default=50, help="episodes per Ray task (default 50)")
+    parser.add_argument("--max-episodes", type=integer(1), default=MAX_EPISODES,
                         help=f"refuse a sweep of more episodes than this (default {MAX_EPISODES})")
-    parser.add_argument("--yes", action="store_true", help="run a sweep of any size (no --max-episodes limit)")
-    return parser.parse_args(argv)
+    parser.add_argument("--yes", action="store_true",
+                        help="run a sweep of any size (no --max-episodes limit; the memory bound still holds)")
+    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parse_args(argv)
+    from fjm_agents.batch import batch_memory, default_workers
+    from fjm_agents.memory import check_memory
+    from fjm_gym.scenarios import make_config
+
+    parser = _parser()
+    args = parser.parse_args(argv)
     try:
         values = {n: parse_values(getattr(args, n), PARAMETERS[n][0])
                   for n in PARAMETERS if getattr(args, n) is not None}
-        if args.seeds < 1 or args.sample < 0 or args.ray_chunk < 1:
-            raise ValueError("--seeds and --ray-chunk must be >= 1 and --sample >= 0")
-        if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_DURATION):
-            raise ValueError(f"--duration must be > 0 s and <= {MAX_DURATION:g} s, got {args.duration}")
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         controllers = [c.strip() for c in args.controllers.split(",")]
-        if not all(controllers):
+        if not all(c in CONTROLLERS for c in controllers):
             raise ValueError(f"--controllers must be a comma-separated list of {CONTROLLERS}, got {args.controllers!r}")
-        if args.max_episodes < 1:
-            raise ValueError(f"--max-episodes must be >= 1, got {args.max_episodes}")
         n_points = args.sample or math.prod(len(v) for v in values.values() if isinstance(v, list))
         n_episodes = n_points * len(controllers) * args.seeds
         if n_episodes > args.max_episodes and not args.yes:
             raise ValueError(f"this sweep has {n_points} points × {len(controllers)} controllers × {args.seeds} seeds = "
                              f"{n_episodes} episodes, more than --max-episodes {args.max_episodes}; pass --yes or a "
                              f"larger --max-episodes to run it")
+        dt = make_config(args.scenario).dt
+        n_steps = max(1, int(round(args.duration / dt)))
+        workers = args.workers or default_workers()
+        check_memory(batch_memory(n_episodes, n_steps, 0, workers, built=True) + n_points * _POINT_BYTES,
+                     f"this sweep of {n_points} points × {len(controllers)} controllers × {args.seeds} seeds = "
+                     f"{n_episodes} episodes of {n_steps} steps (--duration {args.duration:g})",
+                     "give fewer points, controllers or --seeds, or a shorter --duration")
         points = sweep_points(values, args.sample, args.sample_seed)
         swept = [n for n in PARAMETERS if n in values]
         episodes = build_episodes(points, controllers, range(args.seeds), args.scenario, swept, args.measure,
                                   _parse_controller_kwargs(args.controller_kwargs))
-        require("plots", "matplotlib")  # before any work: the plots are drawn last
+        # before any work: the plots are drawn last, and the cluster is where the episodes run
+        require_extras(parser, [("plots", "matplotlib")] + ([("ray", "ray")] if args.ray_address else []))
         check_controllers(episodes)
     except ValueError as exc:
-        print(f"fjm-sweep: error: {exc}", file=sys.stderr)
-        return 2
-    from fjm_gym.scenarios import make_config
-
-    dt = make_config(args.scenario).dt
-    n_steps = max(1, int(round(args.duration / dt)))
+        parser.error(str(exc))
+    if args.ray_address:
+        try:
+            _connect_ray(args.ray_address)
+        except Exception as exc:  # whatever Ray raises for an address it cannot reach
+            parser.error(f"--ray-address {args.ray_address!r}: cannot connect to a Ray cluster there: "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"fjm-sweep: {len(points)} points × {len(controllers)} controllers × {args.seeds} seeds = "

@@ -7,7 +7,10 @@ evaluated first and is the first best-model candidate. TensorBoard logs, periodi
 validation seeds (best model kept), checkpoints of model and replay buffer as one atomic unit,
 save and exit 130 on Ctrl-C, and ``--resume`` to continue a run where it stopped (refusing
 arguments that differ from the checkpoint's unless ``--allow-change`` names them).
-Needs the ``train`` extra: pip install "fjm-gym[train]".
+Needs the ``train`` extra; from the root folder of a clone, the CPU build of torch first:
+``pip install torch --index-url https://download.pytorch.org/whl/cpu && pip install -e ".[train]"``.
+The training envs and the networks must fit in the memory bound (:mod:`fjm_agents.memory`):
+about 256 KiB per env of ``--n-envs`` and 64 bytes times the square of ``--net``.
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import shutil
 import signal
 import sys
@@ -28,17 +30,36 @@ import gymnasium as gym
 import numpy as np
 
 import fjm_gym  # noqa: F401  (registers the envs)
+from fjm_agents._cli import integer as _integer
+from fjm_agents._cli import number as _number
+from fjm_agents._cli import one_of as _one_of
+from fjm_agents._cli import output_folder as _output_folder
+from fjm_agents._cli import require_extras
 from fjm_agents.heldout import TRAIN_ENV, VALIDATION_SEEDS
+from fjm_agents.memory import check_memory
 from fjm_agents.residual_env import BASES, OBSERVATIONS, RESIDUAL_MODES, REWARD_BASELINES
-from fjm_agents.residual_init import zero_last_layer
-from fjm_agents.training_run import (
-    CHECKPOINT_DIR, EvaluationHistory, RunCallback, find_checkpoint, read_record,
-    remove_stale_temporaries, save_model, stored_transitions, write_json,
-)
-from fjm_gym._extras import require
+from fjm_gym._extras import MissingExtraError, require
 from fjm_gym.scenarios import scenario_names
 
-torch = require("train", "torch")
+#: What fjm-train imports from the train extra; ``--help`` and the argument checks need none of it,
+#: and a run names every missing module at once before anything is written.
+TRAIN_MODULES = ("torch", "stable_baselines3", "tensorboard", "rich")
+
+#: Names of the modules that need the train extra, available here as before (imported when first used).
+_LAZY = {**dict.fromkeys(("CHECKPOINT_DIR", "EvaluationHistory", "RunCallback", "find_checkpoint", "read_record",
+                          "remove_stale_temporaries", "save_model", "stored_transitions", "write_json"),
+                         "fjm_agents.training_run"),
+         "zero_last_layer": "fjm_agents.residual_init"}
+
+
+def __getattr__(name: str):
+    if name == "torch":
+        return require("train", "torch")
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass
@@ -52,7 +73,7 @@ class Args:
     action_every: int = 10  # control steps per agent step (10 = 1 kHz)
     episode_seconds: float = 2.0  # length of a training episode (s)
     start: str = "snapshot"  # episode start: snapshot (random time of a base-only run) or zero
-    n_envs: int = 2  # parallel training envs (DummyVecEnv)
+    n_envs: int = 2  # parallel training envs (DummyVecEnv; about 256 KiB each, within the memory bound)
     zero_start_envs: int = 0  # how many of the n_envs training envs start every episode at t = 0 (the start-up) instead of --start
     chatter_weight: float = 3.0  # reward penalty on (a - a_prev)^2 (FJMResidual-v0's default)
     noise_std: float = 0.0  # measurement noise (rad, rad/s) on all four states during training
@@ -69,7 +90,7 @@ class Args:
     learning_rate: float = 3e-4  # optimiser step size
     learning_starts: int = 2_000  # SAC/TD3: random-free warm-up steps before the first gradient step
     gamma: float = 0.99  # discount per agent step (0.99: a horizon of ~0.1 s at 1 kHz)
-    net: int = 64  # width of the two hidden layers of actor and critic
+    net: int = 64  # width of the two hidden layers of actor and critic (about 64·net² bytes, within the memory bound)
     eval_every: int = 20_000  # agent steps between validation evaluations
     checkpoint_every: int = 20_000  # agent steps between checkpoints
     out: str = "runs/residual"  # output folder: checkpoints, best model, TensorBoard logs
@@ -79,6 +100,13 @@ class Args:
     device: str = "cpu"  # torch device
     threads: int = 1  # torch CPU threads
 
+
+#: Memory estimates (bytes) of the training run, checked against the memory bound before it starts:
+#: per training env (FJMResidual-v0, its monitor, SB3's per-env buffers; the env alone ≈ 80 KiB),
+#: and per square of the hidden width (the hidden-to-hidden float32 weights of actor, critics and
+#: targets, with their gradients and Adam moments).
+ENV_BYTES = 256 * 1024
+NET_BYTES = 64
 
 #: FJM-v0's control period (s); train.py keeps it, so an agent step is action_every of these.
 CONTROL_DT = 1e-4
@@ -98,46 +126,13 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _integer(low: int, high: int | None = None):
-    def check(text: str) -> int:
-        allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}") from None
-        if value < low or (high is not None and value > high):
-            raise argparse.ArgumentTypeError(f"must be {allowed}, got {value}")
-        return value
-    return check
-
-
-def _number(low: float, high: float = math.inf, *, low_open: bool = False):
-    """A finite float in [low, high] (``(low, high]`` with ``low_open``)."""
-    allowed = f"a finite number {'>' if low_open else '>='} {low:g}" if high == math.inf else \
-        f"a number in {'(' if low_open else '['}{low:g}, {high:g}]"
-
-    def check(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}") from None
-        if not math.isfinite(value) or value < low or (low_open and value == low) or value > high:
-            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text}")
-        return value
-    return check
-
-
-def _one_of(options) -> object:
-    def check(text: str) -> str:
-        if text not in options:
-            raise argparse.ArgumentTypeError(f"must be one of {', '.join(options)}; got {text!r}")
-        return text
-    return check
-
-
 def _device(text: str) -> str:
     allowed = "cpu, cuda, cuda:N, mps or auto"
     if text == "auto":  # SB3's: cuda when available, else cpu
+        return text
+    try:
+        torch = require("train", "torch")
+    except MissingExtraError:  # main() names the missing extra once the arguments are read
         return text
     try:
         device = torch.device(text)
@@ -165,20 +160,6 @@ def _json_object(text: str) -> str:
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(f"must be a JSON object, e.g. '{{\"preset\": \"tuned-2Nm\"}}'; got {text!r}")
     return json.dumps(value, sort_keys=True)  # one spelling per value, so resume compares meanings
-
-
-def _output_folder(text: str) -> str:
-    path = Path(text)
-    if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r} is a file; give a folder (it is created if missing)")
-    probe = path.absolute()
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r} cannot be created: {probe} is a file")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"{text!r} is not writable ({probe} is not writable by this user)")
-    return text
 
 
 def _argument_names(text: str) -> str:
@@ -247,6 +228,11 @@ def check_combination(args: Args, explicit, error) -> None:
         error("--allow-change only applies with --resume")
     if args.resume and args.overwrite:
         error("--resume and --overwrite exclude each other")
+    try:
+        check_memory(args.n_envs * ENV_BYTES + args.net ** 2 * NET_BYTES, f"--n-envs {args.n_envs} with --net {args.net}",
+                     f"each env takes about {ENV_BYTES // 1024} KiB and the networks {NET_BYTES}·net² bytes")
+    except ValueError as exc:
+        error(str(exc))
 
 
 def parse_args_given(argv: list[str] | None = None) -> tuple[Args, set[str]]:
@@ -316,6 +302,8 @@ def build_model(args: Args, env, tb: str):
     else:
         model = PPO("MlpPolicy", env, n_steps=1024, batch_size=256, gamma=args.gamma,
                     policy_kwargs=dict(net_arch=dict(pi=net, vf=net), log_std_init=-2.0), **kwargs)
+    from fjm_agents.residual_init import zero_last_layer
+
     zero_last_layer(model)  # the untrained policy is the base controller
     return model
 
@@ -324,8 +312,9 @@ class RunRefused(Exception):
     """A run that must not start (its folder is left exactly as it was); exit status 2."""
 
 
-#: What a run writes in its folder: a new run refuses an --out holding any of them (without --overwrite).
-RUN_FILES = ("args.json", CHECKPOINT_DIR, "evaluations.npz", "best_model.zip", "final_model.zip", "base_return.json",
+#: What a run writes in its folder besides its checkpoints (training_run.CHECKPOINT_DIR): a new run
+#: refuses an --out holding any of them (without --overwrite).
+RUN_FILES = ("args.json", "evaluations.npz", "best_model.zip", "final_model.zip", "base_return.json",
              "tb", "checkpoint.zip", "replay_buffer.pkl")
 
 
@@ -387,6 +376,8 @@ def _resume_seed(args: Args, step: int) -> int:
 
 def _load_checkpoint(ckpt, algo, env, args: Args):
     """The checkpoint's model with its replay buffer, both checked against ``state.json``."""
+    from fjm_agents.training_run import stored_transitions
+
     try:
         model = algo.load(ckpt.model_path, env=env, device=args.device)
     except (ValueError, KeyError, AttributeError, RuntimeError) as exc:
@@ -423,6 +414,8 @@ def _resumed_history(out: Path, ckpt, algo, eval_env, saved: Args, args: Args):
     """Evaluation history and best score of a resumed run; says what is dropped or lost."""
     from stable_baselines3.common.evaluation import evaluate_policy
 
+    from fjm_agents.training_run import EvaluationHistory, read_record
+
     history = EvaluationHistory.from_state(ckpt.state["evaluations"])
     on_disk = EvaluationHistory.load_npz(out / "evaluations.npz")
     if on_disk is not None and len(on_disk.timesteps) > len(history.timesteps):
@@ -453,9 +446,9 @@ def _resumed_history(out: Path, ckpt, algo, eval_env, saved: Args, args: Args):
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``fjm-train`` (``python train.py``) with command-line arguments ``argv``; returns the exit status."""
-    for module in ("stable_baselines3", "tensorboard", "rich"):  # before anything is parsed or written
-        require("train", module)
+    parser = _parser()
     args, explicit = parse_args_given(argv)
+    require_extras(parser, [("train", module) for module in TRAIN_MODULES])  # before anything is written
     try:
         return _train(args, explicit)
     except RunRefused as exc:
@@ -464,13 +457,19 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _train(args: Args, explicit: set[str]) -> int:
+    import torch
     from stable_baselines3 import PPO, SAC, TD3
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    from fjm_agents.training_run import (
+        CHECKPOINT_DIR, EvaluationHistory, RunCallback, find_checkpoint, remove_stale_temporaries, save_model,
+        write_json,
+    )
 
     # 1. Decide, reading only: nothing in --out is written or deleted before the run can start.
     out = Path(args.out)
     ckpt, notes, changes, saved = None, [], [], None
-    existing = [name for name in RUN_FILES if (out / name).exists()]
+    existing = [name for name in (RUN_FILES[0], CHECKPOINT_DIR, *RUN_FILES[1:]) if (out / name).exists()]
     if args.resume:
         ckpt, notes = find_checkpoint(out)
         if ckpt is None:

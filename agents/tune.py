@@ -68,6 +68,7 @@ import argparse
 import datetime
 import json
 import math
+import os
 import platform
 import shlex
 import sys
@@ -81,10 +82,12 @@ from typing import Any
 import numpy as np
 
 from fjm_agents import POLICIES
-from fjm_agents.batch import Episode, run_batch
+from fjm_agents._cli import folder_problem, integer, number, require_extras
+from fjm_agents.batch import Episode, batch_memory, default_workers, run_batch
 from fjm_agents.heldout import HELDOUT_CASES, TRAIN_ENV, VALIDATION_SEEDS
+from fjm_agents.memory import check_memory
 from fjm_agents.metrics import PAPER_DEFINITIONS
-from fjm_agents.presets import PRESET_DIR, preset_gains, save_preset
+from fjm_agents.presets import PRESET_DIR, check_preset_name, preset_gains, save_preset
 from fjm_gym._extras import require
 from fjm_gym.params import PAPER_PARAMS
 
@@ -94,9 +97,9 @@ except ImportError:  # a controller package without the sampling check
     _SamplingWarning = None
 
 __all__ = [
-    "SEARCH_SPACES", "ROBUSTNESS_VARIANTS", "TUNING_SEED_START", "DIVERGED_RMS", "ROBUST_TORQUE_LIMIT", "TuningSet", "Evaluation",
-    "Reference", "paper_reference", "evaluate_gains", "tune", "best_feasible", "preset_record", "heldout_seeds",
-    "main",
+    "SEARCH_SPACES", "ROBUSTNESS_VARIANTS", "TUNING_SEED_START", "MAX_TUNING_SEEDS", "DIVERGED_RMS", "ROBUST_TORQUE_LIMIT",
+    "TuningSet", "Evaluation", "Reference", "TuneRefused", "paper_reference", "evaluate_gains", "open_storage", "tune",
+    "best_feasible", "preset_record", "heldout_seeds", "main",
 ]
 
 #: Each controller's tunable gains: a range ``(low, high)``, sampled on a log scale, or a list
@@ -120,6 +123,8 @@ CMAES_SIGMA0 = 0.5
 
 #: First seed of the tuning set (the seeds are consecutive from here).
 TUNING_SEED_START = 700_000
+#: The most tuning seeds: those from :data:`TUNING_SEED_START` up to the first validation seed.
+MAX_TUNING_SEEDS = min(s for s in VALIDATION_SEEDS if s > TUNING_SEED_START) - TUNING_SEED_START
 
 #: RMS e1 (rad) an episode that diverged counts in the objective: far above any tracking error.
 DIVERGED_RMS = 1.0
@@ -169,14 +174,21 @@ class TuningSet:
     scenario: str = field(default=TRAIN_ENV["scenario"], init=False)
 
     def __post_init__(self) -> None:
-        if isinstance(self.n_seeds, bool) or not isinstance(self.n_seeds, (int, np.integer)) or self.n_seeds < 1:
-            raise ValueError(f"n_seeds must be an integer >= 1, got {self.n_seeds!r}")
+        if isinstance(self.n_seeds, bool) or not isinstance(self.n_seeds, (int, np.integer)) \
+                or not 1 <= self.n_seeds <= MAX_TUNING_SEEDS:
+            raise ValueError(f"n_seeds must be an integer in [1, {MAX_TUNING_SEEDS}] (the seeds from {TUNING_SEED_START} "
+                             f"on, below the first validation seed), got {self.n_seeds!r}")
         lo = PAPER_DEFINITIONS.mse_window[1]
-        if not isinstance(self.episode_seconds, (int, float)) or not self.episode_seconds > lo + 0.1:
-            raise ValueError(f"episode_seconds must exceed the transient ({lo} s) by > 0.1 s, got {self.episode_seconds!r}")
+        if isinstance(self.episode_seconds, bool) or not isinstance(self.episode_seconds, (int, float)) \
+                or not math.isfinite(self.episode_seconds) or not self.episode_seconds > lo + 0.1:
+            raise ValueError(f"episode_seconds must be a finite number that exceeds the transient ({lo} s) by > 0.1 s, "
+                             f"got {self.episode_seconds!r}")
+        if not isinstance(self.robustness, bool):
+            raise TypeError(f"robustness must be True or False, got {self.robustness!r}")
         if set(TRAIN_ENV) != {"scenario"}:
             raise RuntimeError(f"the tuning set knows the training scenario only; TRAIN_ENV is {TRAIN_ENV}")
-        overlap = set(self.seeds) & heldout_seeds()
+        # the seeds are a range: compared with the forbidden ones without making them
+        overlap = {s for s in heldout_seeds() if TUNING_SEED_START <= s < TUNING_SEED_START + self.n_seeds}
         if overlap:  # the tuner must never see a held-out or validation episode
             raise RuntimeError(f"tuning seeds overlap the held-out/validation seeds: {sorted(overlap)}")
 
@@ -186,6 +198,13 @@ class TuningSet:
 
     def n_steps(self, dt: float = 1e-4) -> int:
         return int(round(self.episode_seconds / dt))
+
+    def memory(self, workers: int | None = None) -> int:
+        """The memory (bytes) of its largest batch, an upper estimate (:func:`fjm_agents.batch.batch_memory`):
+        the robustness set (every seed × :data:`ROBUSTNESS_VARIANTS`), else the tuning set and its
+        noisy copy, with the Episode objects."""
+        n = self.n_seeds * (len(ROBUSTNESS_VARIANTS) if self.robustness else 2)
+        return batch_memory(n, self.n_steps(), 0, workers or default_workers(), built=True)
 
     def episodes(self, controller: str, gains: Mapping[str, Any]) -> list[Episode]:
         return [Episode(controller, s, self.scenario, controller_kwargs=dict(gains)) for s in self.seeds]
@@ -303,6 +322,49 @@ def best_feasible(study):
     return min(feasible, key=lambda t: (t.value, t.number)) if feasible else None
 
 
+#: Largest sampler seed (numpy's are 32-bit).
+_MAX_SEED = 2**32 - 1
+
+
+class TuneRefused(ValueError):
+    """A tuning run refused before any episode ran: an argument, the storage, or a stored study
+    run with other settings; the message names which."""
+
+
+def _first_line(exc: BaseException) -> str:
+    """The error that caused ``exc`` in the first place (a wrapper's message hides it), in one line."""
+    while exc.__cause__ is not None or exc.__context__ is not None:
+        exc = exc.__cause__ or exc.__context__
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+
+
+def open_storage(url: str, name: str = "storage"):
+    """The Optuna storage at ``url`` (e.g. ``sqlite:///tune.db``), checked by writing to it:
+    a study is created and deleted again.
+
+    :param name: how the message names the URL (``"--storage"`` for the command).
+
+    :raises TuneRefused: (a ``ValueError``) naming the URL and what its database said, when the
+        storage cannot be opened or written (an unknown scheme, a read-only file or folder, …).
+    """
+    optuna = _import_optuna()
+    if not isinstance(url, str):
+        raise TypeError(f"{name} must be an Optuna storage URL (a str), got {type(url).__name__}")
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # the probe study is no news
+    try:
+        storage = optuna.storages.get_storage(url)
+        probe = storage.create_new_study([optuna.study.StudyDirection.MINIMIZE],
+                                         f"fjm-tune-write-check-{os.getpid()}-{time.time_ns()}")
+        storage.delete_study(probe)
+    except Exception as exc:  # each database driver raises its own errors
+        raise TuneRefused(f"{name} {url!r} cannot be opened and written: {_first_line(exc)}") from exc
+    finally:
+        optuna.logging.set_verbosity(verbosity)
+    return storage
+
+
 def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300, seed: int = 0,
          tuning_set: TuningSet = TuningSet(), peak_ratio: float = 1.0, allow_worse: bool = False,
          storage: str | None = None, study_name: str | None = None, workers: int | None = None,
@@ -317,8 +379,9 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
     :param tuning_set: the episodes (:class:`TuningSet`).
     :param peak_ratio: start-up peak torque allowed, as a multiple of the paper gains' peak.
     :param allow_worse: drop the "worse than the paper gains on no tuning episode" constraint.
-    :param storage: an Optuna storage URL (``sqlite:///tune.db``) to keep and share the study;
-        None: in memory.
+    :param storage: an Optuna storage URL (``sqlite:///tune.db``) to keep and share the study, or
+        a storage object; None: in memory. A URL is opened and written to (:func:`open_storage`)
+        before any episode runs.
     :param study_name: the study's name in ``storage`` (default ``<controller>-<budget>Nm``).
     :param workers: simulator threads (default: all cores).
     :param timeout: stop starting trials after this many seconds.
@@ -328,17 +391,46 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
         budget, which is feasible here too), before the sampler's own suggestions.
     :param command: the command line, kept in the study's ``runs`` history (with the seed and
         the trial count it started from), so a preset names every run that made its study.
+    :raises TuneRefused: (a ``ValueError``) before any episode runs, for a bad argument, a tuning
+        set beyond the memory bound (:meth:`TuningSet.memory`, :mod:`fjm_agents.memory`), a storage
+        that cannot be opened and written, or a stored study run with other settings.
     """
     optuna = _import_optuna()
+    # Everything that can refuse the run comes before any episode runs.
     if controller not in SEARCH_SPACES:
-        raise ValueError(f"controller must be one of {sorted(SEARCH_SPACES)}, got {controller!r}")
+        raise TuneRefused(f"controller must be one of {sorted(SEARCH_SPACES)}, got {controller!r}")
     for name, value in (("budget", budget), ("peak_ratio", peak_ratio)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    if isinstance(n_trials, bool) or not isinstance(n_trials, int) or n_trials < 0:
-        raise ValueError(f"n_trials must be an integer >= 0, got {n_trials!r}")
+            raise TuneRefused(f"{name} must be a finite number > 0, got {value!r}")
+    for name, value, low, high in (("n_trials", n_trials, 0, None), ("seed", seed, 0, _MAX_SEED)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
+            raise TuneRefused(f"{name} must be an integer >= {low}" + (f" and <= {high}" if high is not None else "")
+                              + f", got {value!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise TuneRefused(f"workers must be None or an integer >= 1, got {workers!r}")
+    if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+                                or not math.isfinite(timeout) or timeout <= 0):
+        raise TuneRefused(f"timeout must be None or a finite number of seconds > 0, got {timeout!r}")
+    if not isinstance(tuning_set, TuningSet):
+        raise TypeError(f"tuning_set must be a TuningSet, got {type(tuning_set).__name__}")
+    if sampler_name not in SAMPLERS:
+        raise TuneRefused(f"sampler must be one of {SAMPLERS}, got {sampler_name!r}")
     space = SEARCH_SPACES[controller]
-    reference = paper_reference(controller, tuning_set, workers)
+    for gains in start_from:
+        unknown = set(gains) - set(space)
+        if unknown:
+            raise TuneRefused(f"start_from gains {sorted(unknown)} are not tunable for {controller}; "
+                              f"allowed: {sorted(space)}")
+    try:
+        check_memory(tuning_set.memory(workers), f"the tuning set of n_seeds={tuning_set.n_seeds} episodes of "
+                     f"episode_seconds={tuning_set.episode_seconds:g}", "give fewer seeds or shorter episodes")
+    except ValueError as exc:
+        raise TuneRefused(str(exc)) from None
+    if sampler_name == "cmaes":
+        require("tune", "cmaes")  # Optuna's CMA-ES sampler imports it when it samples, too late for a clear error
+    where = storage if isinstance(storage, str) else "memory" if storage is None else type(storage).__name__
+    if isinstance(storage, str):
+        storage = open_storage(storage)
     study_name = study_name or f"{controller}-{budget:g}Nm"
     existing = 0
     if storage is not None:
@@ -348,14 +440,12 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
             existing = 0
     # Optuna >= 5 reads the constraints each trial stores (Trial.set_constraint); older ones ask constraints_func.
     set_constraint = hasattr(optuna.trial.Trial, "set_constraint")
-    if sampler_name not in SAMPLERS:
-        raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler_name!r}")
+    sampler_seed = (seed + existing) % (_MAX_SEED + 1)  # numpy's seeds are 32-bit
     if sampler_name == "tpe":
-        sampler = optuna.samplers.TPESampler(seed=seed + existing, multivariate=True,
+        sampler = optuna.samplers.TPESampler(seed=sampler_seed, multivariate=True,
                                              constraints_func=None if set_constraint else _constraints_of,
                                              n_startup_trials=min(20, max(1, n_trials // 5)))
     else:
-        require("tune", "cmaes")  # Optuna's CMA-ES sampler imports it when it samples, too late for a clear error
         # CMA-ES around a start point (the first of start_from, else the paper gains), in the
         # log space of the gains; the choices stay at the start point's.
         start = dict(start_from[0]) if start_from else {k: v for k, v in POLICIES[controller]().gains.items() if k in space}
@@ -365,7 +455,7 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             sampler = optuna.samplers.PartialFixedSampler(
                 {k: start[k] for k, spec in space.items() if isinstance(spec, list)},
-                optuna.samplers.CmaEsSampler(x0=x0, sigma0=CMAES_SIGMA0, seed=seed + existing))
+                optuna.samplers.CmaEsSampler(x0=x0, sigma0=CMAES_SIGMA0, seed=sampler_seed))
     study = optuna.create_study(study_name=study_name, storage=storage, sampler=sampler, direction="minimize",
                                 load_if_exists=True)
     settings = json.loads(json.dumps({"controller": controller, "budget": budget, "peak_ratio": peak_ratio,
@@ -373,11 +463,12 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
                                       "sampler": sampler_name}))  # as stored
     stored = {"sampler": "tpe", **study.user_attrs.get("settings", settings)}  # studies before --sampler: TPE
     if stored != settings:
-        raise ValueError(f"study {study_name!r} in {storage} was run with other settings: "
-                         f"{study.user_attrs['settings']}; give another --study-name")
+        raise TuneRefused(f"study {study_name!r} in {where} was run with other settings: "
+                          f"{study.user_attrs['settings']}; give another --study-name")
     study.set_user_attr("settings", settings)
+    reference = paper_reference(controller, tuning_set, workers)
     study.set_user_attr("runs", list(study.user_attrs.get("runs", [])) + [
-        {"command": command, "sampler_seed": seed + existing, "trials_before": existing, "n_trials": n_trials,
+        {"command": command, "sampler_seed": sampler_seed, "trials_before": existing, "n_trials": n_trials,
          "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}])
     if not study.trials:
         # the starting point: the paper gains (inside every range)
@@ -385,10 +476,6 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
         study.enqueue_trial({k: (defaults[k] if isinstance(spec, list) else float(defaults[k]))
                              for k, spec in space.items()})
     for gains in start_from:
-        unknown = set(gains) - set(space)
-        if unknown:
-            raise ValueError(f"start_from gains {sorted(unknown)} are not tunable for {controller}; "
-                             f"allowed: {sorted(space)}")
         study.enqueue_trial(dict(gains))
 
     def objective(trial) -> float:
@@ -467,45 +554,94 @@ def preset_record(study, reference: Reference, trial, *, seed: int, command: str
     }
 
 
+def _default_preset(controller: str, budget: float) -> str:
+    return f"tuned-{budget:g}Nm" if controller == "rbcfc" else f"{controller}-tuned-{budget:g}Nm"
+
+
 def main(argv: list[str] | None = None) -> int:
+    lo = PAPER_DEFINITIONS.mse_window[1] + 0.1
     parser = argparse.ArgumentParser(prog="fjm-tune", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--controller", default="rbcfc", choices=sorted(SEARCH_SPACES))
-    parser.add_argument("--budget", type=float, default=2.0, help="RMS torque budget after the transient, N·m (2)")
-    parser.add_argument("--n-trials", type=int, default=300, help="trials to run (300; added to a resumed study's)")
-    parser.add_argument("--seed", type=int, default=0, help="sampler seed (0)")
-    parser.add_argument("--tuning-seeds", type=int, default=16, help="episodes in the tuning set (16)")
-    parser.add_argument("--episode-seconds", type=float, default=5.0, help="episode length, s (5)")
-    parser.add_argument("--peak-ratio", type=float, default=1.0,
+    parser.add_argument("--budget", type=number(0, low_open=True), default=2.0,
+                        help="RMS torque budget after the transient, N·m (2)")
+    parser.add_argument("--n-trials", type=integer(0), default=300,
+                        help="trials to run (300; added to a resumed study's)")
+    parser.add_argument("--seed", type=integer(0, _MAX_SEED), default=0, help="sampler seed (0)")
+    parser.add_argument("--tuning-seeds", type=integer(1, MAX_TUNING_SEEDS), default=16,
+                        help=f"episodes in the tuning set (16; at most {MAX_TUNING_SEEDS}, and within the memory bound)")
+    parser.add_argument("--episode-seconds", type=number(lo, low_open=True), default=5.0,
+                        help=f"episode length, s (5; > {lo:g}, and within the memory bound)")
+    parser.add_argument("--peak-ratio", type=number(0, low_open=True), default=1.0,
                         help="start-up peak torque allowed, times the paper gains' own peak (1)")
     parser.add_argument("--allow-worse", action="store_true",
                         help="allow tuning episodes worse than the paper gains")
     parser.add_argument("--no-robustness", action="store_true", help="skip the robustness set (not for presets)")
-    parser.add_argument("--storage", default=None, help="Optuna storage URL, e.g. sqlite:///tune.db (resumable)")
+    parser.add_argument("--storage", default=None,
+                        help="Optuna storage URL, e.g. sqlite:///tune.db (resumable); opened and written to first")
     parser.add_argument("--study-name", default=None, help="study name in --storage (default <controller>-<budget>Nm)")
     parser.add_argument("--preset", default=None, help="preset name to write (default tuned-<budget>Nm for the "
                         "RBCFC, <controller>-tuned-<budget>Nm otherwise)")
-    parser.add_argument("--preset-dir", default=str(PRESET_DIR), help="where to write it (the package's presets)")
+    parser.add_argument("--preset-dir", default=str(PRESET_DIR),
+                        help="where to write it (the package's presets); checked before the study runs")
     parser.add_argument("--no-preset", action="store_true", help="write no preset")
     parser.add_argument("--sampler", default="tpe", choices=SAMPLERS,
                         help="tpe (default: global, constrained) or cmaes (local, around --start-from)")
     parser.add_argument("--start-from", action="append", default=[], metavar="PRESET",
                         help="evaluate this preset's gains first (repeatable), e.g. one tuned at a tighter budget")
-    parser.add_argument("--workers", type=int, default=None, help="simulator threads (all cores)")
-    parser.add_argument("--timeout", type=float, default=None, help="stop starting trials after this many s")
+    parser.add_argument("--workers", type=integer(1), default=None, help="simulator threads (all cores)")
+    parser.add_argument("--timeout", type=number(0, low_open=True), default=None,
+                        help="stop starting trials after this many s (> 0)")
     args = parser.parse_args(argv)
+    # Every check before the study runs (hours, for a preset): a bad flag is one line, and no work is lost.
     try:
         tuning_set = TuningSet(args.tuning_seeds, args.episode_seconds, not args.no_robustness)
+        check_memory(tuning_set.memory(args.workers),
+                     f"--tuning-seeds {args.tuning_seeds} with --episode-seconds {args.episode_seconds:g}",
+                     "give fewer --tuning-seeds or shorter --episode-seconds")
     except ValueError as exc:
         parser.error(str(exc))
+    if args.no_preset and args.preset is not None:
+        parser.error("--preset names the preset to write, and --no-preset writes none: give one of them")
+    writes_preset = not args.no_preset and not args.no_robustness
+    if writes_preset:
+        name = args.preset or _default_preset(args.controller, args.budget)
+        try:
+            check_preset_name(name)
+        except ValueError as exc:
+            parser.error(f"--preset: {exc}")
+        problem = folder_problem(args.preset_dir)
+        if problem is not None:
+            parser.error(f"--preset-dir {args.preset_dir!r} {problem} (or give --no-preset)")
+        if (Path(args.preset_dir) / f"{name}.json").is_dir():
+            parser.error(f"--preset {name!r}: {Path(args.preset_dir) / f'{name}.json'} is a folder")
+    start_from = []
+    for preset in args.start_from:
+        try:
+            gains = preset_gains(preset, args.controller)
+        except ValueError as exc:
+            parser.error(f"--start-from: {exc}")
+        unknown = set(gains) - set(SEARCH_SPACES[args.controller])
+        if unknown:
+            parser.error(f"--start-from {preset!r}: gains {sorted(unknown)} are not tunable for {args.controller}; "
+                         f"allowed: {sorted(SEARCH_SPACES[args.controller])}")
+        start_from.append(gains)
+    require_extras(parser, [("tune", "optuna")] + ([("tune", "cmaes")] if args.sampler == "cmaes" else []))
+    if args.storage is not None:
+        try:
+            open_storage(args.storage, "--storage")
+        except ValueError as exc:
+            parser.error(str(exc))
     t0 = time.perf_counter()
     command = "fjm-tune " + " ".join(shlex.quote(a) for a in (sys.argv[1:] if argv is None else argv))
-    study, reference = tune(args.controller, budget=args.budget, n_trials=args.n_trials, seed=args.seed,
-                            tuning_set=tuning_set, peak_ratio=args.peak_ratio, allow_worse=args.allow_worse,
-                            storage=args.storage, study_name=args.study_name, workers=args.workers,
-                            timeout=args.timeout, command=command,
-                            start_from=[preset_gains(name, args.controller) for name in args.start_from],
-                            sampler_name=args.sampler)
+    try:
+        study, reference = tune(args.controller, budget=args.budget, n_trials=args.n_trials, seed=args.seed,
+                                tuning_set=tuning_set, peak_ratio=args.peak_ratio, allow_worse=args.allow_worse,
+                                storage=args.storage, study_name=args.study_name, workers=args.workers,
+                                timeout=args.timeout, command=command, start_from=start_from,
+                                sampler_name=args.sampler)
+    except TuneRefused as exc:  # refused before any episode ran (e.g. a stored study with other settings)
+        parser.error(str(exc))
     wall = time.perf_counter() - t0
     best = best_feasible(study)
     print(f"{len(study.trials)} trials in study {study.study_name!r}; this run: {wall:.0f} s")
@@ -522,8 +658,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.no_robustness:
         print("--no-robustness: no preset written (a preset must pass the robustness set)")
         return 0
-    name = args.preset or (f"tuned-{args.budget:g}Nm" if args.controller == "rbcfc"
-                           else f"{args.controller}-tuned-{args.budget:g}Nm")
+    name = args.preset or _default_preset(args.controller, args.budget)
     path = save_preset(name, preset_record(study, reference, best, seed=args.seed, command=command, wall_time=wall),
                        Path(args.preset_dir))
     print(f"wrote preset {name!r}: {path}")

@@ -407,8 +407,8 @@ def test_one_controller_on_two_envs():
     (["--controllers", "rbcfc,"], "--controllers must be a comma-separated list"),
     (["--load-mass", "1,,2"], "--load-mass must be a comma-separated list"),  # read as [1, 2]
     (["--noise", "0.1,"], "--noise must be a comma-separated list"),
-    (["--duration", "1e9"], "--duration must be > 0 s and <= 1000 s"),
-    (["--max-episodes", "0"], "--max-episodes must be >= 1"),
+    (["--duration", "1e9"], "argument --duration: must be a number in (0, 1000]"),
+    (["--max-episodes", "0"], "argument --max-episodes: must be an integer >= 1"),
     (["--load-mass", ",".join(map(str, range(1, 101))), "--stiffness", ",".join(map(str, range(1, 101))),
       "--seeds", "100"], "this sweep has 10000 points × 3 controllers × 100 seeds = 3000000 episodes, more than "
                          "--max-episodes 10000; pass --yes"),  # started a 4.7 GB grid without a word
@@ -417,7 +417,9 @@ def test_one_controller_on_two_envs():
 def test_bad_sweep_arguments(argv, message, tmp_path, capsys):
     from fjm_agents.sweep import main
 
-    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--out", str(tmp_path / "out")])
+    assert exc.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # refused before anything ran or was written
 
@@ -446,3 +448,143 @@ def test_other_entry_points_name_their_arguments():
         simulate(object(), env, n_steps=10)
     with pytest.raises(TypeError, match="env must be an FJM-v0 environment"):
         simulate(RBCFC(env), object(), n_steps=10)
+
+
+# -- run_batch and the sweep's Python API: every argument checked, naming it ------------------------
+
+def _episode(**kwargs):
+    from fjm_agents.batch import Episode
+
+    return Episode(**kwargs)
+
+
+@pytest.mark.parametrize("args, kwargs, error, match", [
+    ((None,), {}, TypeError, r"episodes must be an iterable of Episode objects \(e\.g\. a list\), got NoneType"),
+    (("paper",), {}, TypeError, "episodes must be an iterable of Episode objects.*got str"),
+    ((5,), {}, TypeError, "episodes must be an iterable of Episode objects.*got int"),
+    (({"controller": "rbcfc"},), {}, TypeError, "episodes must be an iterable.*got dict"),
+    ((["rbcfc"],), {}, TypeError, "episodes must be Episode objects, got str"),
+    (("one",), {"n_steps": 10}, TypeError, "got str"),
+    (([],), {"n_steps": "10"}, ValueError, "n_steps must be an integer >= 1, got '10'"),
+    (([],), {"n_steps": 2.5}, ValueError, "n_steps must be an integer >= 1"),
+    (([],), {"record_every": -1}, ValueError, "record_every must be an integer >= 0"),
+    (([],), {"record_every": None}, ValueError, "record_every must be an integer >= 0"),
+    (([],), {"workers": 0}, ValueError, "workers must be None or an integer >= 1"),
+    (([],), {"workers": "2"}, ValueError, "workers must be None or an integer >= 1"),
+    (([],), {"definitions": "paper"}, TypeError, "definitions must be a fjm_agents.metrics.MetricDefinitions"),
+    (([],), {"definitions": None}, TypeError, "definitions must be a fjm_agents.metrics.MetricDefinitions"),
+    (([],), {"progress": "yes"}, TypeError, "progress must be True, False or a function"),
+])
+def test_bad_run_batch_arguments(args, kwargs, error, match):
+    from fjm_agents.batch import run_batch
+
+    with pytest.raises(error, match=match):
+        run_batch(*args, **kwargs)
+
+
+def test_one_episode_instead_of_a_list_says_so():
+    from fjm_agents.batch import run_batch
+
+    with pytest.raises(TypeError, match=r"got one Episode: pass \[episode\]"):
+        run_batch(_episode())
+    with pytest.raises(TypeError, match="scenario must be a scenario name"):
+        _episode(scenario=None)
+    # a generator is an iterable of episodes, as documented
+    assert run_batch((_episode() for _ in range(2)), 5, workers=1).metrics["steps"].tolist() == [5, 5]
+
+
+@pytest.mark.parametrize("call, error, match", [
+    (lambda s: s.parse_values(1.5, "--load-mass"), TypeError, "text must be a string"),
+    (lambda s: s.sweep_points([1.0, 2.0]), TypeError, "values must be a dict"),
+    (lambda s: s.sweep_points({"load_mass_ratio": "1,2"}), TypeError, r"values\['load_mass_ratio'\] must be"),
+    (lambda s: s.sweep_points({"load_mass_ratio": [1.0]}, sample=-1), ValueError, "sample must be an integer >= 0"),
+    (lambda s: s.sweep_points({"load_mass_ratio": [1.0]}, sample=2.5), TypeError, "sample must be an integer"),
+    (lambda s: s.sweep_points({"load_mass_ratio": [1.0]}, seed=-1), ValueError, "seed must be an integer >= 0"),
+    (lambda s: s.build_episodes(None, ["rbcfc"], [0]), TypeError, "points must be a list of parameter dicts"),
+    (lambda s: s.build_episodes([{"load_mass_ratio": 1.0}], ["rbcfc"], [0]), TypeError, "points must be dicts with the keys"),
+    (lambda s: s.build_episodes(s.sweep_points({}), "rbcfc", [0]), TypeError, "controllers must be a list of names, got str"),
+    (lambda s: s.build_episodes(s.sweep_points({}), ["rbcfc"], 3), TypeError, "seeds must be a list"),
+    (lambda s: s.build_episodes(s.sweep_points({}), ["rbcfc"], [-1]), ValueError, "seeds must be an integer >= 0"),
+    (lambda s: s.build_episodes(s.sweep_points({}), ["rbcfc"], [0], scenario=None), TypeError, "scenario must be one of"),
+    (lambda s: s.build_episodes(s.sweep_points({}), ["rbcfc"], [0], swept=["mass"]), ValueError, "swept must name"),
+    (lambda s: s.check_controllers(None), TypeError, "episodes must be a list of Episode objects"),
+    (lambda s: s.run_sweep(["x"], 10), TypeError, "episodes must be a list of Episode objects"),
+    (lambda s: s.run_sweep([], 10, ray_address=5), TypeError, "ray_address must be None or"),
+    (lambda s: s.run_sweep([], 10, ray_address="auto", chunk=0), ValueError, "chunk must be an integer >= 1"),
+    (lambda s: s.write_csv(None, "x.csv"), TypeError, "rows must be a list of dicts"),
+    (lambda s: s.write_csv([], None), TypeError, "path must be a file path"),
+    (lambda s: s.plot_sweep([], "mass", "mse", "x.png", True), ValueError, "parameter must be one of"),
+    (lambda s: s.plot_sweep([], "load_mass_ratio", "rms", "x.png", True), ValueError, "metric must be"),
+])
+def test_bad_sweep_api_arguments(call, error, match, tmp_path, monkeypatch):
+    from fjm_agents import sweep
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(error, match=match):
+        call(sweep)
+    assert list(tmp_path.iterdir()) == []  # refused before anything was written
+
+
+# -- the memory bound: a run that cannot fit is refused before it allocates ----------------------------
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"n_steps": 10**15, "record_every": 1}, r"run_batch of 1 episode\(s\) with n_steps=1000000000000000, "
+                                              r"record_every=1 needs an estimated \d.* PiB of memory"),
+    ({"n_steps": 10**12}, r"n_steps=1000000000000, record_every=0 needs an estimated .* TiB"),  # the time-only table
+])
+def test_run_batch_beyond_the_memory_bound_is_refused(kwargs, match):
+    from fjm_agents.batch import run_batch
+    from fjm_agents.memory import format_bytes, memory_bound
+
+    with pytest.raises(ValueError, match=match) as info:
+        run_batch([_episode()], **kwargs)
+    assert f"more than the memory bound of {format_bytes(memory_bound())}" in str(info.value)
+    assert "fewer n_steps, a larger record_every" in str(info.value)
+
+
+def test_the_memory_bound_is_what_the_machine_has(monkeypatch):
+    import os
+
+    from fjm_agents import memory
+
+    physical = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    assert 0 < memory.memory_bound() <= physical
+    monkeypatch.setattr(memory, "_cgroup_limit", lambda: 2**30)  # a container's limit, below the machine's
+    assert memory.memory_bound() == 2**30
+    with pytest.raises(ValueError, match=r"x needs an estimated 2 GiB of memory, more than the memory bound of 1 GiB "
+                                         r"\(this process's control-group memory limit\); fewer"):
+        memory.check_memory(2**31, "x", "fewer")
+    memory.check_memory(2**30, "x")  # at the bound: accepted
+    monkeypatch.setattr(memory, "_cgroup_limit", lambda: None)
+    monkeypatch.setattr(memory, "_physical_memory", lambda: None)
+    assert memory.memory_bound() == memory.FALLBACK_BOUND
+    assert [memory.format_bytes(n) for n in (512, 3 * 2**20, 1.5 * 2**30, 92 * 2**50)] == \
+        ["512 B", "3 MiB", "1.5 GiB", "92 PiB"]
+
+
+def test_batch_memory_counts_what_the_batch_allocates():
+    from fjm_agents.batch import batch_memory
+    from fjm_gym.dynamics import time_terms_width
+
+    n, steps = 10, 1000
+    table = steps * time_terms_width(1) * 8
+    base = batch_memory(n, steps, 0, workers=1)
+    # recordings: 72 bytes per recorded point and episode; tables: at most one more than the threads running
+    assert batch_memory(n, steps, 1, workers=1) - base == n * (steps + 1) * 72
+    assert batch_memory(n, steps, 10, workers=1) - base == n * (steps // 10 + 1) * 72
+    assert batch_memory(n, steps, 0, workers=4) - base == 3 * (table + (steps + 1) * 32)
+    assert batch_memory(1, steps, 0, workers=4) == batch_memory(1, steps, 0, workers=1)
+    assert batch_memory(n, steps, 0, substeps=3) > base
+
+
+def test_simulate_beyond_the_memory_bound_is_refused(monkeypatch):
+    from fjm_agents import RBCFC, memory
+    from fjm_agents.closed_loop import SIMULATE_BYTES_PER_STEP, simulate
+
+    env = gym.make("FJM-v0")
+    monkeypatch.setattr(memory, "_bound_and_source", lambda: (2**20, "a test's bound"))
+    n_steps = 2**20 // SIMULATE_BYTES_PER_STEP + 1  # within MAX_STEPS, beyond the bound
+    with pytest.raises(ValueError, match=rf"simulate with n_steps={n_steps} needs an estimated .* more than the "
+                                         rf"memory bound of 1 MiB \(a test's bound\); the recording takes "
+                                         rf"{SIMULATE_BYTES_PER_STEP} bytes per step"):
+        simulate(RBCFC(env), env, n_steps=n_steps)

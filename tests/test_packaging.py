@@ -86,11 +86,8 @@ def test_the_blocker_does_block():
 
 
 @pytest.mark.parametrize("extra, code", [
-    ("train", "from fjm_agents.train import main; main([])"),
     ("train", "import fjm_agents.residual_init"),
-    ("train", "from fjm_agents.benchmark import main; main(['--out', 'unused', '--no-plots'])"),
-    ("plots", "from fjm_agents.benchmark import main; main(['--out', 'unused'])"),  # before any work
-    ("plots", "from fjm_agents.reproduce import main; main(['--out', 'unused'])"),
+    ("train", "from fjm_agents.benchmark import load_shipped; load_shipped()"),
     ("plots", "from fjm_agents.plots import _pyplot; _pyplot()"),
     ("render", "import gymnasium as gym, fjm_gym; e = gym.make('FJM-v0', render_mode='rgb_array'); e.reset(seed=0); "
                "e.render()"),
@@ -103,7 +100,74 @@ def test_a_missing_extra_names_itself_and_the_pip_command(extra, code):
     assert out.returncode != 0
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith("fjm_gym._extras.MissingExtraError: "), out.stderr[-3000:]
-    assert f"needs the {extra!r} extra" in last and f'pip install "fjm-gym[{extra}]"' in last, last
+    # the command works from a clone (fjm-gym is installed from its repository), torch's CPU build first
+    assert f"needs the {extra!r} extra" in last and f'pip install -e ".[{extra}]"' in last, last
+    cpu_torch = "pip install torch --index-url https://download.pytorch.org/whl/cpu && pip install -e"
+    assert (cpu_torch in last) == (extra == "train"), last
+
+
+def test_the_install_hint_names_every_missing_extra_once():
+    err = MissingExtraError.combine([MissingExtraError("plots", "matplotlib"), MissingExtraError("train", "torch"),
+                                     MissingExtraError("train", "stable_baselines3")])
+    assert err.extras == ("plots", "train") and err.missing == ("matplotlib", "torch", "stable_baselines3")
+    assert str(err).startswith("matplotlib, torch, stable_baselines3 are not installed: this needs the 'plots' and "
+                               "'train' extras of fjm-gym")
+    assert str(err).endswith('pip install torch --index-url https://download.pytorch.org/whl/cpu && '
+                             'pip install -e ".[plots,train]"')
+    assert str(MissingExtraError("tune", "optuna")).endswith('pip install -e ".[tune]"')
+
+
+#: Each command with the arguments of a run that needs an extra, and the extras it must name.
+_COMMANDS_NEEDING_EXTRAS = [
+    ("fjm-train", "fjm_agents.train", [], ["train"]),
+    ("fjm-benchmark", "fjm_agents.benchmark", [], ["plots", "train"]),  # every missing extra at once
+    ("fjm-benchmark", "fjm_agents.benchmark", ["--no-plots"], ["train"]),
+    ("fjm-benchmark", "fjm_agents.benchmark", ["--no-learned"], ["plots"]),
+    ("fjm-reproduce", "fjm_agents.reproduce", [], ["plots"]),
+    ("fjm-sweep", "fjm_agents.sweep", ["--duration", "0.01", "--controllers", "rbcfc"], ["plots"]),
+    ("fjm-tune", "fjm_agents.tune", ["--no-preset"], ["tune"]),
+]
+
+
+def _run_commands(calls: list[tuple[str, str, list[str]]]) -> list[dict]:
+    """Run each ``(program, module, argv)``'s ``main(argv)`` in one subprocess without the extras;
+    their exit statuses and outputs."""
+    out = _python(f"""
+        import contextlib, importlib, io, json, sys
+        results = []
+        for program, module, argv in {calls!r}:
+            sys.argv = [program]
+            stdout, stderr = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+                try:
+                    code = importlib.import_module(module).main(argv)
+                except SystemExit as exc:
+                    code = exc.code
+            results.append({{"code": code, "out": stdout.getvalue(), "err": stderr.getvalue()}})
+        print(json.dumps(results))
+    """)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_a_command_without_its_extra_says_so_in_one_line_before_any_work(tmp_path):
+    calls = [(program, module, [*argv, "--out" if program != "fjm-tune" else "--preset-dir", str(tmp_path / str(j))])
+             for j, (program, module, argv, _) in enumerate(_COMMANDS_NEEDING_EXTRAS)]
+    for (program, _, argv, extras), result in zip(_COMMANDS_NEEDING_EXTRAS, _run_commands(calls)):
+        lines = result["err"].strip().splitlines()
+        assert result["code"] == 2 and len(lines) == 1, (program, argv, result)
+        assert lines[0].startswith(f"{program}: error: ") and "Traceback" not in result["err"], lines
+        which = f"the {extras[0]!r} extra" if len(extras) == 1 else f"the {extras[0]!r} and {extras[1]!r} extras"
+        assert f"needs {which} of fjm-gym" in lines[0] and f'pip install -e ".[{",".join(extras)}]"' in lines[0], lines
+        assert ("download.pytorch.org/whl/cpu" in lines[0]) == ("train" in extras), lines
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_every_command_prints_its_help_without_the_extras():
+    commands = sorted({(program, module) for program, module, _, _ in _COMMANDS_NEEDING_EXTRAS})
+    for (program, _), result in zip(commands, _run_commands([(p, m, ["--help"]) for p, m in commands])):
+        assert result["code"] == 0 and result["out"].startswith(f"usage: {program}"), (program, result)
+        assert "--out" in result["out"] or "--preset-dir" in result["out"], program
 
 
 def test_a_command_that_needs_an_extra_says_so_before_any_work(tmp_path):

@@ -126,7 +126,9 @@ def test_points():
     (["--duration", "0"], "--duration"),
 ])
 def test_bad_arguments(argv, message, tmp_path, capsys):
-    assert main([*argv, "--out", str(tmp_path)]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--out", str(tmp_path)])
+    assert exc.value.code == 2
     assert message in capsys.readouterr().err
 
 
@@ -150,7 +152,9 @@ def test_bad_arguments(argv, message, tmp_path, capsys):
 ])
 def test_bad_hardware_options(argv, message, tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["--controllers", "rbcfc", *argv, "--duration", "0.01", "--out", str(out)]) == 2  # the last wins
+    with pytest.raises(SystemExit) as exc:
+        main(["--controllers", "rbcfc", *argv, "--duration", "0.01", "--out", str(out)])  # the last wins
+    assert exc.value.code == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not out.exists()  # refused before anything ran or was written
@@ -162,10 +166,13 @@ def test_bad_measure(tmp_path, capsys):
     assert "argument --measure: invalid choice: 'bogus'" in capsys.readouterr().err
 
 
-def test_ray_missing_is_a_clear_error(tmp_path, monkeypatch):
+def test_ray_missing_is_a_clear_error(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` fail
-    with pytest.raises(SystemExit, match="pip install"):
-        main(["--ray-address", "auto", "--duration", "0.01", "--controllers", "rbcfc", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit) as exc:
+        main(["--ray-address", "auto", "--duration", "0.01", "--controllers", "rbcfc", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "needs the 'ray' extra" in err and 'pip install -e ".[ray]"' in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
 
 
 def test_ray_path_runs_chunks_as_tasks(tmp_path, monkeypatch):
@@ -194,7 +201,8 @@ def test_ray_path_runs_chunks_as_tasks(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", fake)
     argv = ["--load-mass", "0.9,1,1.1", "--controllers", "rbcfc,afcfc", "--duration", "0.5"]
     assert main([*argv, "--ray-address", "ray://head:10001", "--ray-chunk", "4", "--out", str(tmp_path / "r")]) == 0
-    assert calls == {"init": ["ray://head:10001"], "tasks": 2}  # 6 episodes in chunks of 4
+    # connected before any work, then again (a no-op for Ray) by the run
+    assert set(calls["init"]) == {"ray://head:10001"} and calls["tasks"] == 2  # 6 episodes in chunks of 4
     assert main([*argv, "--out", str(tmp_path / "local")]) == 0
     _, on_ray = read_csv(tmp_path / "r" / "sweep.csv")
     _, local = read_csv(tmp_path / "local" / "sweep.csv")

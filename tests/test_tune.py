@@ -145,7 +145,7 @@ def test_constraints_flag_what_they_should():
 
 def test_missing_optuna_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "optuna", None)
-    with pytest.raises(ImportError, match=r"fjm-gym\[tune\]"):
+    with pytest.raises(ImportError, match=r"needs the 'tune' extra.*pip install -e \"\.\[tune\]\""):
         tune.tune("rbcfc", n_trials=1)
 
 
