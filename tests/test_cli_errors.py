@@ -69,7 +69,8 @@ def refused(command: str, argv: list[str], capsys) -> str:
     err = capsys.readouterr().err
     assert exc.value.code == 2, err
     assert "Traceback" not in err, err
-    lines = err.strip().splitlines()
+    # (a process that compiles kernels says so in a line of its own, fjm_gym._feedback: not part of the error)
+    lines = [line for line in err.strip().splitlines() if not line.startswith("fjm-gym: compiling kernels")]
     assert ": error: " in lines[-1] and not any(": error: " in line for line in lines[:-1]), err
     assert all(line.startswith(("usage:", " ")) for line in lines[:-1]), err  # the rest is argparse's usage
     return lines[-1]
