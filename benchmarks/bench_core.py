@@ -15,19 +15,29 @@ Prints medians over ``--repeats``:
    equations (38), (4), (8)–(9), (16) as ODEs, the plant by :func:`fjm_gym.dynamics.derivative`
    — sampled at the same 10 kHz, their ratio, and the largest difference of the two e1
    trajectories;
-4. the episode runner with and without its borrowed views (:mod:`fjm_gym._views`), CPU time per step.
+4. the episode runner with and without its borrowed views (:mod:`fjm_gym._views`), CPU time per step;
+5. without ``--quick``: the wall time of ``fjm-sweep``'s Monte-Carlo sample of 1002 ten-second episodes
+   (the command in :mod:`fjm_agents.sweep`'s documentation), figures included, on all cores.
 
     python benchmarks/bench_core.py            # ~2 minutes on a quiet 2-core machine
     python benchmarks/bench_core.py --quick    # fewer repeats, one solve_ivp run
+    python benchmarks/bench_core.py --out docs/core/bench_core.md   # also the listing, with the machine
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import datetime
+import io
 import math
+import os
+import platform
 import statistics
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -52,6 +62,8 @@ class Args:
     """timed repeats of solve_ivp (seconds each)"""
     quick: bool = False
     """3 repeats and one solve_ivp run"""
+    out: str | None = None
+    """also write the listing into this markdown file, with the command, the machine and its load"""
 
 
 def parse_args() -> Args:
@@ -59,8 +71,9 @@ def parse_args() -> Args:
     parser.add_argument("--repeats", type=int, default=Args.repeats)
     parser.add_argument("--ivp-repeats", type=int, default=Args.ivp_repeats)
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", default=None)
     a = parser.parse_args()
-    args = Args(a.repeats, a.ivp_repeats, a.quick)
+    args = Args(a.repeats, a.ivp_repeats, a.quick, a.out)
     if args.quick:
         args.repeats, args.ivp_repeats = 3, 1
     return args
@@ -283,14 +296,63 @@ def bench_views(args: Args) -> None:
         print(f"   {name:15s}: {statistics.median(ts) / n * 1e9:6.1f} ns per step")
 
 
+#: fjm-sweep's Monte-Carlo sample of the compiled core's page (1002 episodes of 10 s), without its --out.
+SWEEP = ["--sample", "334", "--load-mass", "0.9:2", "--stiffness", "0.9:1.2", "--dist-scale", "0.5:2", "--dist-freq",
+         "0.5:2", "--noise", "0:0.05"]
+
+
+def bench_sweep(args: Args) -> None:
+    import tempfile
+
+    from fjm_agents import sweep
+
+    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringIO()):
+        with contextlib.redirect_stdout(io.StringIO()):
+            sweep.main([*SWEEP, "--duration", "0.01", "--out", tmp])  # compiles what the sweep needs, uncounted
+            start = time.perf_counter()
+            sweep.main([*SWEEP, "--out", tmp])
+            seconds = time.perf_counter() - start
+    print("5. fjm-sweep " + " ".join(SWEEP) + " (1002 episodes of 10 s, all cores, figures included):")
+    print(f"   wall time: {seconds:6.1f} s")
+
+
+class _Tee(io.TextIOBase):
+    """Standard output, kept as well."""
+
+    def __init__(self, stream) -> None:
+        self.stream, self.kept = stream, io.StringIO()
+
+    def write(self, text: str) -> int:
+        self.kept.write(text)
+        return self.stream.write(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
 def main() -> None:
     args = parse_args()
+    load = os.getloadavg()[0]
+    tee = _Tee(sys.stdout)
     start = time.perf_counter()
-    bench_batch(args)
-    bench_vector(args)
-    bench_solve_ivp(args)
-    bench_views(args)
-    print(f"(total {time.perf_counter() - start:.0f} s)")
+    with contextlib.redirect_stdout(tee):
+        bench_batch(args)
+        bench_vector(args)
+        bench_solve_ivp(args)
+        bench_views(args)
+        if not args.quick:
+            bench_sweep(args)
+        print(f"(total {time.perf_counter() - start:.0f} s)")
+    if args.out:
+        import llvmlite.binding as llvm
+
+        command = "python benchmarks/bench_core.py " + " ".join(sys.argv[1:])
+        machine = f"{platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores, " \
+                  f"LLVM host `{llvm.get_host_cpu_name()}`"
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(f"Measured with `{command}` on {datetime.date.today().isoformat()} ({machine}); "
+                                  f"load average {load:.2f} before, {os.getloadavg()[0]:.2f} after. The total "
+                                  f"includes compiling the kernels.\n\n```text\n{tee.kept.getvalue()}```\n")
 
 
 if __name__ == "__main__":

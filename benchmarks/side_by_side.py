@@ -2,6 +2,7 @@
 
     python benchmarks/side_by_side.py --base 86513e8            # ~15 minutes on a quiet machine
     python benchmarks/side_by_side.py --base 86513e8 --rounds 1 --bench bench_env
+    python benchmarks/side_by_side.py --base 86513e8 --out docs/core/side_by_side.md   # also into a file
 
 ``--base`` is checked out into a temporary git worktree; the other side is this checkout (its
 working tree, uncommitted changes included). ``--bench bench_batch`` (not run by default) runs this
@@ -94,12 +95,15 @@ def main() -> None:
                         help="only this benchmark (repeatable); default: all but bench_batch")
     parser.add_argument("--cpu", type=int, default=None,
                         help="run every benchmark process on this core alone (default: any core)")
+    parser.add_argument("--out", default=None, help="also write the tables (markdown) into this file, with the "
+                                                    "command, the machine and its load")
     args = parser.parse_args()
     if args.rounds < 1:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
     if args.cpu is not None and args.cpu not in os.sched_getaffinity(0):
         parser.error(f"--cpu must be one of this process's cores {sorted(os.sched_getaffinity(0))}, got {args.cpu}")
     names = args.bench or [name for name in BENCHMARKS if name not in THIS_SCRIPT]
+    load_before = os.getloadavg()[0]
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", args.base], capture_output=True,
                             text=True, check=True).stdout.strip()
     with tempfile.TemporaryDirectory(prefix="side_by_side_") as tmp:
@@ -131,20 +135,35 @@ def main() -> None:
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_tree)], check=False)
             shutil.rmtree(base_tree, ignore_errors=True)
-    print(f"base = {commit}, this = {ROOT} (working tree); medians of {args.rounds} round(s), "
-          f"load before: {os.getloadavg()[0]:.2f}")
+    lines = [f"base = {commit}, this = {ROOT.name} (its working tree); medians of {args.rounds} round(s), "
+             f"load before: {load_before:.2f}, after: {os.getloadavg()[0]:.2f}"]
     for name in names:
         base, this = values[name]["base"], values[name]["this"]
-        print(f"\n## {name} {' '.join(BENCHMARKS[name])}\n")
-        print("| line (numbers as #) | base | this | this / base |")
-        print("|---|---:|---:|---:|")
+        lines += ["", f"## {name} {' '.join(BENCHMARKS[name])}", "", "| line (numbers as #) | base | this | this / base |",
+                  "|---|---:|---:|---:|"]
         for key in [k for k in this if k in base]:
             b, t = statistics.median(base[key]), statistics.median(this[key])
             ratio = f"{t / b:.3f}" if b else "—"
-            print(f"| {key} | {b:.4g} | {t:.4g} | {ratio} |")
+            lines.append(f"| {key} | {b:.4g} | {t:.4g} | {ratio} |")
         only = [("base", k) for k in base if k not in this] + [("this", k) for k in this if k not in base]
         for side, key in only:
-            print(f"- only {side}: {key} = {statistics.median((base if side == 'base' else this)[key]):.4g}")
+            lines.append(f"- only {side}: {key} = {statistics.median((base if side == 'base' else this)[key]):.4g}")
+    print("\n".join(lines))
+    if args.out:
+        import datetime
+        import platform
+
+        command = "python benchmarks/side_by_side.py " + " ".join(sys.argv[1:])
+        machine = f"{platform.processor() or platform.machine()}, {len(os.sched_getaffinity(0))} cores"
+        try:
+            import llvmlite.binding as llvm
+
+            machine += f", LLVM host `{llvm.get_host_cpu_name()}`"
+        except ImportError:
+            pass
+        header = f"Measured with `{command}` on {datetime.date.today().isoformat()} ({machine}).\n\n"
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(header + "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
