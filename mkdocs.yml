@@ -49,6 +49,7 @@ nav:
   - The environment FJM-v0: env.md
   - Scenarios and specs: scenarios.md
   - Controllers: controllers.md
+  - Add a controller: add_controller.md
   - Paper reproduction: paper.md
   - Residual RL: residual.md
   - Compiled core: core.md

@@ -30,16 +30,46 @@ import numpy as np
 from fjm_agents.command_filter import command_filter_matrices
 from fjm_agents.compensation import compensation_matrices
 from fjm_agents.fuzzy import psi_squared_norm
-from fjm_agents.policy import ReferencePolicy, act_rows
+from fjm_agents.policy import ReferencePolicy
 from fjm_agents.presets import accepts_preset
-from fjm_agents.rbcfc import advance_filters_and_compensation, scf_output_step
-from fjm_agents.records import new_constants
+from fjm_agents.rbcfc import FILTER_STATES, advance_filters_and_compensation, scf_output_step
+from fjm_agents.records import Field
+from fjm_agents.registry import ControllerSpec
 from fjm_agents.signals import apply_torque
 from fjm_gym._jit import njit, njit_inline
 
-__all__ = ["AFCFC", "afcfc_act", "afcfc_step"]
+__all__ = ["AFCFC", "afcfc_act", "afcfc_step", "AFCFC_STATES", "AFCFC_CONSTANTS", "SPEC"]
 
-# The AFCFC's constants are the nested record ``c.afcfc`` (fjm_agents.records.AFCFC_FIELDS).
+#: The AFCFC's internal states (its state record: the signals, these, ``fresh``).
+AFCFC_STATES: tuple[Field, ...] = (
+    *FILTER_STATES,
+    ("theta_hat", np.float64, (), "1", "the adaptive parameter θ̂"),
+)
+#: The AFCFC's constants (:class:`fjm_agents.afcfc.AFCFC`).
+AFCFC_CONSTANTS: tuple[Field, ...] = (
+    ("k1", np.float64, (), "1/s", "gain k1 of (53)"),
+    ("k2", np.float64, (), "1/s", "k2"),
+    ("k3", np.float64, (), "1/s", "k3"),
+    ("k4", np.float64, (), "1/s", "k4"),
+    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
+    ("I", np.float64, (), "kg·m²", "nominal link inertia (M of (53))"),
+    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
+    ("B", np.float64, (), "N·m·s/rad", "motor viscous damping of (53)"),
+    ("l1", np.float64, (), "1", "fuzzy design constant l1"),
+    ("r", np.float64, (), "1", "adaptation gain r"),
+    ("r_bar", np.float64, (), "1/s", "σ-modification leakage r̄"),
+    ("theta0", np.float64, (), "1", "θ̂(0)"),
+    ("n_mf", np.int64, (), "", "Gaussian membership functions per input"),
+    ("span1", np.float64, (), "rad", "the sets' centres on q span ±span1"),
+    ("sigma1", np.float64, (), "rad", "the sets' width on q"),
+    ("span2", np.float64, (), "rad/s", "the sets' centres on q̇ span ±span2"),
+    ("sigma2", np.float64, (), "rad/s", "the sets' width on q̇"),
+    ("dt", np.float64, (), "s", "control period"),
+    ("scf", np.float64, (6,), "", "the command filters' ZOH matrices (fjm_agents.command_filter)"),
+    ("comp", np.float64, (28,), "", "the compensation system's ZOH matrices (fjm_agents.compensation)"),
+)
+
+
 
 
 #: Upper bound of ``n_mf``: each control step evaluates 2·n_mf Gaussians.
@@ -59,8 +89,8 @@ def _pair(name: str, value: object) -> tuple[float, float]:
 @njit
 def afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     """One control step of (53); returns the applied torque (N·m). ``s`` is the controller's
-    state record, ``c`` its constants record (``c.afcfc``)."""
-    k = c.afcfc
+    state record, ``c`` its constants record (:data:`AFCFC_CONSTANTS`)."""
+    k = c
     if s.fresh == 1:
         s.theta_hat = k.theta0
     fresh = s.fresh == 1
@@ -115,11 +145,6 @@ def afcfc_step(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, sign
     return afcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
 
 
-@njit
-def afcfc_act_batch(states, c, obs, u_max, actions):
-    """``predict`` for ``n`` environments (:func:`fjm_agents.policy.act_rows` of :func:`afcfc_act`)."""
-    act_rows(afcfc_act, states, c, obs, u_max, actions)
-
 
 class AFCFC(ReferencePolicy):
     """Adaptive fuzzy command-filtered controller (53), reconstructed (see the module docstring).
@@ -145,8 +170,6 @@ class AFCFC(ReferencePolicy):
     """
 
     kind = "afcfc"
-    _act = staticmethod(afcfc_act)
-    _act_batch = staticmethod(afcfc_act_batch)
 
     @accepts_preset
     def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
@@ -165,8 +188,8 @@ class AFCFC(ReferencePolicy):
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, l1=l1, r=r, r_bar=r_bar,
                           theta0=theta0, n_mf=n_mf, span=span, sigma=sigma, B=B)
         p = self.nominal
-        constants = new_constants()
-        c = constants[0]["afcfc"]  # a view: writes go into the record
+        constants = SPEC.records.new_constants()
+        c = constants[0]  # a view: writes go into the record
         c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
         c["K"], c["I"], c["J"], c["B"] = p.K, p.I, p.J, B
         c["l1"], c["r"], c["r_bar"], c["theta0"] = l1, r, r_bar, theta0
@@ -176,3 +199,11 @@ class AFCFC(ReferencePolicy):
         c["comp"] = compensation_matrices((k1, k2, k3, k4), p.K / p.I, self.dt)
         self.constants = constants
         self._check_sampling()
+
+
+#: The AFCFC as the package knows it (:mod:`fjm_agents.registry`).
+SPEC = ControllerSpec(
+    name="afcfc", id=2, label="AFCFC [30] (reconstructed)", step=afcfc_step, policy=AFCFC, internal=AFCFC_STATES,
+    constants=AFCFC_CONSTANTS, k1_law=True, paper=True, color="tab:green",
+    search_space={"k1": (1.0, 100.0), "k2": (2.5, 500.0), "k3": (0.8, 200.0), "k4": (0.8, 200.0),
+                  "omega_n": (300.0, 5000.0), "zeta": (0.4, 1.5), "r": (0.1, 1000.0), "l1": (0.1, 10.0)})

@@ -44,7 +44,8 @@ from fjm_agents import POLICIES, make_policy
 from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings
 from fjm_agents.memory import check_memory
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
-from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_constants, new_signals
+from fjm_agents.records import METRICS_DTYPE, Recording, new_signals
+from fjm_agents.registry import NONE
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE
 from fjm_agents.sampling import ModelMismatchWarning, true_plant_radius
 from fjm_gym.dynamics import fill_time_terms, time_terms_width
@@ -65,7 +66,8 @@ _NO_MEAS, _NO_SIGNALS = np.zeros((1, 4)), new_signals(1)  # the runner's measure
 class Episode:
     """One closed-loop episode of the batch simulator.
 
-    :param controller: ``"rbcfc"``, ``"cbc"`` or ``"afcfc"`` (:data:`fjm_agents.POLICIES`).
+    :param controller: a registered controller's name: ``"rbcfc"``, ``"cbc"``, ``"afcfc"``, …
+        (:data:`fjm_agents.POLICIES`).
     :param seed: the env's reset seed (None: a random one, not reproducible).
     :param scenario: FJM-v0 scenario (:data:`fjm_gym.scenarios.SCENARIOS`).
     :param config: keyword overrides of the scenario, as for ``gym.make("FJM-v0", ...)``.
@@ -235,7 +237,8 @@ class _NoBase:
 
     u_max: float
     kind: str = "none"
-    constants: np.ndarray = field(default_factory=new_constants)
+    spec: Any = NONE
+    constants: np.ndarray = field(default_factory=NONE.records.new_constants)
 
 
 def _setup(ep: Episode) -> tuple[FJMEnv, Any]:
@@ -340,7 +343,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
                                      "res_k1": res.k1, "res_k1_limit": res.k1_limit}
     run = run_settings(policy.kind, policy.u_max, n_steps, defs, record_every, **replay)
     recording = Recording(x=rec_x, ref=rec_yd.reshape(m, 1), d=rec_d, u=rec_u, meas=_NO_MEAS, sig=_NO_SIGNALS)
-    loop = new_closed_loop(ki["plant"], ki["act"], ki["x"])
+    loop = policy.spec.records.new_closed_loop(ki["plant"], ki["act"], ki["x"])
     done = run_closed_loop(run, loop, policy.constants, ki["sensor"], c(ki["dist_terms"]), c(ki["ref_terms"]), c(noise),
                            terms, _NO_RESIDUAL if res is None else res.target, metrics, new_work(ki["substeps"]),
                            recording)

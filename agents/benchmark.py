@@ -506,7 +506,14 @@ def main(argv: list[str] | None = None) -> int:
         require("train", "torch").set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs: list[tuple[str, str, Any]] = [("RBCFC (paper gains)", CLASSIC, ("rbcfc", {}))]
+    from fjm_agents.registry import REGISTRY, controller_names
+
+    def defaults(name: str) -> tuple[str, str, Any]:  # a controller with its own defaults (the paper's gains)
+        return (f"{name.upper()} ({'paper' if REGISTRY[name].paper else 'default'} gains)", CLASSIC, (name, {}))
+
+    # every registered controller: the proposed one first, then its presets and the others'
+    names = controller_names()
+    jobs: list[tuple[str, str, Any]] = [defaults(names[0])]
     presets = [load_preset(name) for name in available_presets()]
     presets.sort(key=lambda p: (p["controller"], p.get("budgets", {}).get("rms_torque_Nm", math.inf), p["name"]))
     for preset in presets:  # by controller, then torque budget
@@ -515,7 +522,7 @@ def main(argv: list[str] | None = None) -> int:
         if preset["controller"] == "rbcfc":  # the classic lag fix (RBCFC alpha1_feedforward) counts as classic
             jobs.append((f"RBCFC {name} + feed-forward", CLASSIC,
                          ("rbcfc", {"preset": name, "alpha1_feedforward": "filter-delay"})))
-    jobs += [("CBC (paper gains)", CLASSIC, ("cbc", {})), ("AFCFC (paper gains)", CLASSIC, ("afcfc", {}))]
+    jobs += [defaults(name) for name in names[1:]]
     jobs += [(label, LEARNED, (model, entry)) for label, model, entry in learned]
     rows: dict[str, list[dict[str, list[EpisodeResult]]]] = {}
     kinds: dict[str, str] = {}

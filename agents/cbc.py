@@ -9,24 +9,33 @@ along the nominal model (:mod:`fjm_agents.codegen.cbc` generates :mod:`fjm_agent
 
 from __future__ import annotations
 
+import numpy as np
 
 from fjm_agents.cbc_laws import cbc_laws
-from fjm_agents.policy import ReferencePolicy, act_rows
+from fjm_agents.policy import ReferencePolicy
 from fjm_agents.presets import accepts_preset
-from fjm_agents.records import new_constants
+from fjm_agents.records import NOMINAL_FIELDS, Field
+from fjm_agents.registry import ControllerSpec
 from fjm_agents.signals import apply_torque
 from fjm_gym._jit import njit, njit_inline
 
-__all__ = ["CBC", "cbc_act", "cbc_step"]
+__all__ = ["CBC", "cbc_act", "cbc_step", "CBC_CONSTANTS", "SPEC"]
 
-# The CBC's constants are the nested record ``c.cbc`` (fjm_agents.records.CBC_FIELDS).
+#: The CBC's constants (:class:`fjm_agents.cbc.CBC`).
+CBC_CONSTANTS: tuple[Field, ...] = (
+    *NOMINAL_FIELDS,
+    ("k1", np.float64, (), "1/s", "gain k1 of (52)"),
+    ("k2", np.float64, (), "N·m·s/rad", "k2"),
+    ("k3", np.float64, (), "1/s", "k3"),
+    ("k4", np.float64, (), "N·m·s/rad", "k4"),
+)
 
 
 @njit
 def cbc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     """One control step of (52); ``alpha1_residual`` Δ is added to α1 (held: dΔ/dt = 0). ``s`` is
-    the controller's state record, ``c`` its constants record (``c.cbc``)."""
-    k = c.cbc
+    the controller's state record, ``c`` its constants record (:data:`CBC_CONSTANTS`)."""
+    k = c
     a1, a1d, a2, a2d, a3, a3d, u_cmd = cbc_laws(
         x[0], x[1], x[2], x[3], r[0], r[1], r[2], r[3], r[4], alpha1_residual,
         k.M, k.g, k.L, k.K, k.I, k.J, k.k1, k.k2, k.k3, k.k4,
@@ -49,11 +58,6 @@ def cbc_step(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signal
     return cbc_act(s, c, x, r, alpha1_residual, torque_residual, u_max)
 
 
-@njit
-def cbc_act_batch(states, c, obs, u_max, actions):
-    """``predict`` for ``n`` environments (:func:`fjm_agents.policy.act_rows` of :func:`cbc_act`)."""
-    act_rows(cbc_act, states, c, obs, u_max, actions)
-
 
 class CBC(ReferencePolicy):
     """Conventional backstepping controller (52) with analytic virtual-control derivatives.
@@ -69,8 +73,6 @@ class CBC(ReferencePolicy):
     """
 
     kind = "cbc"
-    _act = staticmethod(cbc_act)
-    _act_batch = staticmethod(cbc_act_batch)
 
     @accepts_preset
     def __init__(self, env=None, *, k1: float = 7.0, k2: float = 25.0, k3: float = 8.0, k4: float = 8.0,
@@ -78,9 +80,15 @@ class CBC(ReferencePolicy):
         super().__init__(env, **model)
         self._check_positive(k1=k1, k2=k2, k3=k3, k4=k4)
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4)
-        constants = new_constants()
-        c = constants[0]["cbc"]  # a view: writes go into the record
+        constants = SPEC.records.new_constants()
+        c = constants[0]  # a view: writes go into the record
         c["M"], c["g"], c["L"], c["K"], c["I"], c["J"] = self.nominal.as_array()
         c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
         self.constants = constants
         self._check_sampling()
+
+
+#: The CBC as the package knows it (:mod:`fjm_agents.registry`): stateless, no observer.
+SPEC = ControllerSpec(
+    name="cbc", id=1, label="CBC [16]", step=cbc_step, policy=CBC, constants=CBC_CONSTANTS, k1_law=False, paper=True,
+    color="tab:blue", search_space={"k1": (1.0, 100.0), "k2": (2.5, 500.0), "k3": (0.8, 200.0), "k4": (0.8, 200.0)})

@@ -19,13 +19,13 @@ from typing import Any
 import numpy as np
 
 from fjm_agents.closed_loop_step import closed_loop_step, closed_loop_step_for
-from fjm_agents.controller_ids import KIND_IDS, KIND_NAMES
 from fjm_agents.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.policy import ReferencePolicy
+from fjm_agents.registry import REGISTRY, spec_by_id
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
 from fjm_agents.memory import check_memory
 from fjm_agents.records import (
-    METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, SIGNALS_DTYPE, Recording, new_closed_loop, new_signals,
+    METRICS_DTYPE, RUN_SETTINGS_DTYPE, SIGNALS, SIGNALS_DTYPE, Recording, new_signals,
 )
 from fjm_gym._jit import Kernel, njit, njit_inline, specialise
 from fjm_gym._views import borrow, borrow_matrix, borrow_row
@@ -59,7 +59,7 @@ def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefin
                  res_filt_coef: float = 1.0, res_k1: float = 0.0, res_k1_limit: float = math.inf) -> np.ndarray:
     """:func:`run_closed_loop`'s ``run``: an array of one :data:`fjm_agents.records.RUN_SETTINGS_DTYPE` record.
 
-    :param kind: the controller's name (a key of :data:`fjm_agents.controller_kernels.KIND_IDS`:
+    :param kind: the controller's name (registered, :mod:`fjm_agents.registry`:
         ``policy.kind``).
     :param u_max: its torque of the action 1 (N·m, ``policy.u_max``).
     :param n_steps: control steps to run.
@@ -71,15 +71,15 @@ def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefin
         and the k1-scale clip ``res_k1_limit`` (rad/s): the record's nested ``residual``
         (:data:`fjm_agents.records.RESIDUAL_SETTINGS_DTYPE`).
     """
-    if kind not in KIND_IDS:
-        raise ValueError(f"kind must be one of {sorted(KIND_IDS)}, got {kind!r}")
+    if not isinstance(kind, str) or kind not in REGISTRY:
+        raise ValueError(f"kind must be one of {sorted(REGISTRY)}, got {kind!r}")
     for name, value, low in (("n_steps", n_steps, 1), ("record_every", record_every, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     if res_channel != CHANNEL_NONE and res_channel not in _CHANNEL_IDS:
         raise ValueError(f"res_channel must be CHANNEL_NONE ({CHANNEL_NONE}) or one of {_CHANNEL_IDS}, "
                          f"got {res_channel!r}")
-    values = {"kind": KIND_IDS[kind], "u_max": u_max, "n_steps": n_steps, "mse_lo": definitions.mse_window[0],
+    values = {"kind": REGISTRY[kind].id, "u_max": u_max, "n_steps": n_steps, "mse_lo": definitions.mse_window[0],
               "mse_hi": definitions.mse_window[1], "steady_start": definitions.steady_start,
               "settle_fraction": definitions.settle_fraction, "record_every": record_every,
               "record_signals": int(record_signals),
@@ -111,8 +111,8 @@ def run_closed_loop(run: np.ndarray, loop: np.ndarray, c: np.ndarray, sensor: np
     :param run: an array of one :data:`fjm_agents.records.RUN_SETTINGS_DTYPE` record
         (:func:`run_settings`): the controller's id and ``u_max``, ``n_steps``, the metric
         definitions, what is recorded, the residual replayed.
-    :param loop: an array of one :data:`fjm_agents.records.CLOSED_LOOP_DTYPE` record
-        (:func:`fjm_agents.records.new_closed_loop`), advanced in place: the controller's state
+    :param loop: an array of one closed-loop record of the controller's records
+        (:meth:`fjm_agents.records.ControllerRecords.new_closed_loop`), advanced in place: the controller's state
         ``s`` at its start, the env's plant and actuator records and the state ``x`` at t = 0
         (``out``, ``meas``, ``b1``, ``b2`` are computed here); at the end the last finite state
         (``out.d1, out.d2`` stay those of t = 0: the recorded ones are in ``recording.d``).
@@ -120,7 +120,7 @@ def run_closed_loop(run: np.ndarray, loop: np.ndarray, c: np.ndarray, sensor: np
         ``run.record_signals``; without, only at the last step (``n_steps − 1``): the RBCFC's
         steps are about 5 % fewer instructions without them (its action and torques are written
         at every step), and an episode that diverges before its last step leaves them as they were.
-    :param c: an array of the controller's one constants record (:data:`fjm_agents.records.CONSTANTS_DTYPE`:
+    :param c: an array of the controller's one constants record (its constants dtype:
         ``policy.constants``).
     :param sensor: the env's measurement model, an array of one :data:`fjm_gym.records.SENSOR`
         record (:meth:`fjm_gym.env.FJMEnv.kernel_inputs`).
@@ -151,14 +151,14 @@ def run_closed_loop(run: np.ndarray, loop: np.ndarray, c: np.ndarray, sensor: np
     when a controller output that is not finite made the state non-finite; the env would
     refuse such an action with a ValueError).
     """
-    return closed_loop_kernel(KIND_NAMES[int(run[0]["kind"])])(run, loop, c, sensor, dist_terms, ref_terms, noise,
+    return closed_loop_kernel(spec_by_id(int(run[0]["kind"])).name)(run, loop, c, sensor, dist_terms, ref_terms, noise,
                                                                 terms, res_target, metrics, work, recording)
 
 
 @functools.cache
 def closed_loop_kernel(kind: str) -> Kernel:
     """The episode runner (:func:`_run_closed_loop`) compiled for the controller ``kind`` (a key of
-    :data:`fjm_agents.controller_ids.KIND_IDS`) alone: its first call compiles that controller's
+    :mod:`fjm_agents.registry`) alone: its first call compiles that controller's
     code and no other's."""
     return specialise(_run_closed_loop, kind, closed_loop_step=closed_loop_step_for(kind))
 
@@ -169,7 +169,7 @@ def _run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, 
     compiles it for one."""
     # The settings in locals: a record field read in the loop would be a load at every use.
     run = run[0]
-    kind, u_max, n_steps = run.kind, run.u_max, run.n_steps
+    u_max, n_steps = run.u_max, run.n_steps
     mse_lo, mse_hi, steady_start, settle_fraction = run.mse_lo, run.mse_hi, run.steady_start, run.settle_fraction
     rec_every, rec_signals = run.record_every, run.record_signals != 0
     residual = run.residual
@@ -244,7 +244,7 @@ def _run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, 
             row = own_terms
             step_time_terms(k, dt, n_sub, dist_terms, ref_terms, row)
         record = k == rec_next
-        diverged, u, applied = closed_loop_step(kind, loop, c, u_max, sensor, noise, k, residual,
+        diverged, u, applied = closed_loop_step(loop, c, u_max, sensor, noise, k, residual,
                                                 res_target[k] if res_channel >= 0 else 0.0, applied, dist_terms, row,
                                                 rec_signals or k == last)
         if record:
@@ -358,7 +358,7 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     policy.check_true_plant(base, stacklevel=2)  # this episode's true plant, drawn by the reset
     k = base.kernel_inputs()
     noise = np.ascontiguousarray(base.draw_noise(n_steps + 1))
-    loop = new_closed_loop(k["plant"], k["act"], k["x"])
+    loop = policy.spec.records.new_closed_loop(k["plant"], k["act"], k["x"])
     m = n_steps + 1
     recording = Recording(x=np.zeros((m, 4)), ref=np.zeros((m, 5)), d=np.zeros((m, 2)), u=np.zeros(m),
                           meas=np.zeros((m, 4)), sig=new_signals(m))

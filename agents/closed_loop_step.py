@@ -5,7 +5,7 @@ Every compiled closed loop is this step in a loop: the episode runner
 and :func:`~fjm_agents.batch.run_batch`) and FJMResidual-v0's control steps
 (:func:`fjm_agents.residual_kernel.residual_control_steps`). They differ only in what they do
 around it (record, accumulate metrics, hold an agent's action). What it advances is one record of
-the closed loop's per-episode state (:data:`fjm_agents.records.CLOSED_LOOP_DTYPE`), which the
+the closed loop's per-episode state (:attr:`fjm_agents.records.ControllerRecords.closed_loop`), which the
 episode runner takes as an array of one and FJMResidual-v0's episode record begins with. The plant
 side is FJM-v0's own (:func:`fjm_gym.step_kernel.plant_period`), so a loop of this step is
 ``env.step(policy.predict(obs))`` bit for bit.
@@ -16,7 +16,7 @@ from __future__ import annotations
 import functools
 import math
 
-from fjm_agents.controller_ids import RBCFC_ID
+from fjm_agents.registry import spec_of
 from fjm_agents.residual_channels import residual_inputs
 from fjm_gym._jit import Kernel, njit_inline, placeholder, specialise
 from fjm_gym._views import borrow
@@ -24,17 +24,20 @@ from fjm_gym.step_kernel import measure, plant_period
 
 __all__ = ["closed_loop_step", "closed_loop_step_for"]
 
-#: The controller's step (:mod:`fjm_agents.controller_kernels`), given by :func:`closed_loop_step_for`.
+#: The controller's step (:attr:`fjm_agents.registry.ControllerSpec.step`), given by :func:`closed_loop_step_for`.
 controller_step = placeholder("controller_step", "closed_loop_step_for(kind)")
+#: Whether the controller's step takes ``sin`` of the measured ``q`` (:attr:`~fjm_agents.registry.ControllerSpec.measured_sin`),
+#: a constant of each compiled copy.
+MEASURED_SIN = False
 
 
 @njit_inline
-def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_target, res_applied, dist_terms, row,
-                     signals):
-    """One control step of controller ``kind`` on the FJM plant, advancing the closed loop ``loop``.
+def closed_loop_step(loop, c, u_max, sensor, noise, i, residual, res_target, res_applied, dist_terms, row, signals):
+    """One control step of the controller this copy is compiled for (:func:`closed_loop_step_for`)
+    on the FJM plant, advancing the closed loop ``loop``.
 
-    ``loop`` is a :data:`fjm_agents.records.CLOSED_LOOP_DTYPE` record (or a record that begins
-    with its fields: FJMResidual-v0's :data:`~fjm_agents.records.RESIDUAL_EPISODE_DTYPE`), read
+    ``loop`` is a closed-loop record (:attr:`fjm_agents.records.ControllerRecords.closed_loop`; or a record that begins
+    with its fields: FJMResidual-v0's episode, :attr:`~fjm_agents.records.ControllerRecords.residual_episode`), read
     and advanced in place: the state ``loop.x``, the controller's state ``loop.s``, the actuator
     ``loop.act``, the true values ``loop.out`` (at ``loop.x`` on entry), the measurement
     ``loop.meas`` and the state parts ``loop.b1, loop.b2`` of ``(w1, w2)`` at ``loop.x``; the
@@ -46,8 +49,8 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
     2. residual (``residual``: a :data:`fjm_agents.records.RESIDUAL_SETTINGS_DTYPE` record;
        with ``residual.channel`` ≥ 0, :func:`fjm_agents.residual_channels.residual_inputs` with the
        agent's ``res_target`` and the previously applied ``res_applied``);
-    3. controller (``controller_step``: the step of :data:`fjm_agents.controller_kernels.CONTROLLER_STEPS`
-       this copy is compiled for, :func:`closed_loop_step_for`; the state record
+    3. controller (``controller_step``: the step of the controller this copy is compiled for,
+       :attr:`fjm_agents.registry.ControllerSpec.step`; the state record
        ``loop.s``, the constants record ``c`` (:mod:`fjm_agents.records`), its torque of action 1
        ``u_max``), which records the float32 action ``loop.s.sig.action`` as ``policy.predict``
        returns it;
@@ -63,17 +66,17 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
     meas = loop.meas
     x = borrow(loop.x)  # (a record field too, but a C view of it is faster to index in the RK4 stages)
     exact = measure(sensor, plant.bound, out, noise, i, meas)
-    # the controllers take plain arrays (a record's nested array is another type: a second compile)
-    mx = borrow(meas.x)
-    mref = borrow(meas.ref)
+    mx = meas.x
+    mref = meas.ref
     sin_q = math.sin(x[0])
-    # The RBCFC needs sin of the measured q, the plant's first RK4 stage sin of the true q: one sin
+    # A controller with measured_sin (the RBCFC) needs sin of the measured q, the plant's first RK4
+    # stage sin of the true q: one sin
     # when they are the same number: a reading of the true state (``out.x`` is ``x``), told by the
     # sensor's record (a test of the numbers alone made the batch simulator's RBCFC episodes 4 %
     # slower), or an equal reading (a zero is left out: ±0 are equal but their sines differ in sign).
     if exact or (mx[0] == x[0] and x[0] != 0.0):
         sin_m = sin_q
-    elif kind == RBCFC_ID:
+    elif MEASURED_SIN:
         sin_m = math.sin(mx[0])
     else:
         sin_m = 0.0  # not read by the other controllers
@@ -93,8 +96,7 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
 
 @functools.cache
 def closed_loop_step_for(kind: str) -> Kernel:
-    """:func:`closed_loop_step` compiled for the controller ``kind`` alone (a key of
-    :data:`fjm_agents.controller_ids.KIND_IDS`): a loop of it compiles only that controller's code."""
-    from fjm_agents.controller_kernels import controller_step_of  # not at import: see that module
-
-    return specialise(closed_loop_step, kind, controller_step=controller_step_of(kind))
+    """:func:`closed_loop_step` compiled for the controller ``kind`` alone (a registered name,
+    :mod:`fjm_agents.registry`): a loop of it compiles only that controller's code."""
+    spec = spec_of(kind)
+    return specialise(closed_loop_step, kind, controller_step=spec.step, MEASURED_SIN=spec.measured_sin)

@@ -29,8 +29,19 @@ __all__ = ["FEATURES", "CONTROLLERS", "Task", "tasks", "compile_tasks", "main"]
 #: What can be compiled ahead: FJM-v0 (and its vector env), the controllers (predict, simulate,
 #: run_batch), FJMResidual-v0 on each controller (and its vector env), the vector envs on all cores.
 FEATURES = ("fjm", "controllers", "residual", "parallel")
-#: The controllers whose kernels are compiled (each controller is compiled apart).
-CONTROLLERS = ("rbcfc", "cbc", "afcfc")
+
+
+def __getattr__(name: str):
+    """``CONTROLLERS``: the controllers whose kernels can be compiled, every registered one."""
+    if name == "CONTROLLERS":
+        return _controllers()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _controllers() -> tuple[str, ...]:
+    from fjm_agents.registry import controller_names
+
+    return controller_names()
 
 
 @dataclass(frozen=True)
@@ -93,10 +104,11 @@ def _residual(kind: str, vector: bool, parallel: bool = False) -> Callable[[], N
     return run
 
 
-def tasks(features: Sequence[str] = FEATURES, controllers: Sequence[str] = CONTROLLERS) -> list[Task]:
+def tasks(features: Sequence[str] = FEATURES, controllers: Sequence[str] | None = None) -> list[Task]:
     """The tiny runs that compile ``features`` (a subset of :data:`FEATURES`) for ``controllers``
-    (a subset of :data:`CONTROLLERS`), in the order a first use would compile them."""
-    for name, values, allowed in (("features", features, FEATURES), ("controllers", controllers, CONTROLLERS)):
+    (a subset of :data:`CONTROLLERS`; None: all), in the order a first use would compile them."""
+    controllers = _controllers() if controllers is None else controllers
+    for name, values, allowed in (("features", features, FEATURES), ("controllers", controllers, _controllers())):
         unknown = [v for v in values if v not in allowed]
         if unknown:
             raise ValueError(f"{name} must be among {list(allowed)}, got {unknown}")
@@ -140,8 +152,8 @@ def _parser() -> argparse.ArgumentParser:
                                      epilog="\n".join(__doc__.splitlines()[2:]))
     parser.add_argument("--features", nargs="+", choices=FEATURES, default=list(FEATURES), metavar="FEATURE",
                         help=f"what to compile, among {', '.join(FEATURES)} (default: all)")
-    parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS),
-                        metavar="NAME", help=f"for which controllers, among {', '.join(CONTROLLERS)} (default: all)")
+    parser.add_argument("--controllers", nargs="+", choices=_controllers(), default=list(_controllers()),
+                        metavar="NAME", help=f"for which controllers, among {', '.join(_controllers())} (default: all)")
     parser.add_argument("--list", action="store_true", help="print the tasks and exit")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser

@@ -37,7 +37,7 @@ noise-free linear plant). In the RBCFC's closed loop the two differ by a few per
 
 The compiled kernels (:func:`fjm_observer_correct`, :func:`fjm_observer_predict`) run on a
 float64 state block ``[q̂, q̂̇, d̂1, θ̂, θ̂̇, d̂2]`` (the RBCFC's state field ``s.obs``) and a constants
-block from :func:`fjm_observer_constants` (its constants field ``c.rbcfc.obs``,
+block from :func:`fjm_observer_constants` (the RBCFC's constants field ``c.obs``,
 :mod:`fjm_agents.records`); gains are computed once in Python. On its first step the observer
 starts at the first reading, zero rates and zero disturbances (reading note 8).
 """
@@ -89,27 +89,40 @@ def _nonnegative(name: str, value: Any) -> float:
     return float(value)
 
 
-def _chain_a() -> np.ndarray:
-    """Continuous ``A`` of ``[angle, rate, d]``: angle' = rate, rate' = f + d, d' = 0."""
-    a = np.zeros((3, 3))
-    a[0, 1] = a[1, 2] = 1.0
+def _chain_a(order: int = 3) -> np.ndarray:
+    """Continuous ``A`` of a chain of integrators with its extended state last: for ``[angle,
+    rate, d]`` (``order`` 3) angle' = rate, rate' = f + d, d' = 0; for ``order`` n each state is the
+    next one's integral and the last, ``d``, is held."""
+    a = np.zeros((order, order))
+    for i in range(order - 1):
+        a[i, i + 1] = 1.0
     return a
 
 
-_C = np.array([[1.0, 0.0, 0.0]])
+def _output_row(order: int = 3) -> np.ndarray:
+    """``C``: the first state is measured."""
+    c = np.zeros((1, order))
+    c[0, 0] = 1.0
+    return c
 
 
-def chain_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold ``Φ (3×3)``, ``Γ (3,)`` of the chain with ``f`` held over ``dt``.
+_C = _output_row(3)
+
+
+def chain_matrices(dt: float, order: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold ``Φ (n×n)``, ``Γ (n,)`` of the chain (``order`` n states, the extended one
+    last) with ``f`` held over ``dt``; ``f`` enters the state before the extended one (the rate of
+    ``[angle, rate, d]``).
 
     :param dt: control period (s), > 0.
+    :param order: states of the chain, ≥ 2 (3: the subsystems' ``[angle, rate, d]``).
     """
     dt = _positive("dt", dt)
-    m = np.zeros((4, 4))
-    m[:3, :3] = _chain_a()
-    m[1, 3] = 1.0  # f enters the rate
+    m = np.zeros((order + 1, order + 1))
+    m[:order, :order] = _chain_a(order)
+    m[order - 2, order] = 1.0  # f enters the rate
     e = expm(m * dt)
-    return e[:3, :3], e[:3, 3]
+    return e[:order, :order], e[:order, order]
 
 
 def error_matrix(dt: float, gain: np.ndarray) -> np.ndarray:
@@ -118,22 +131,34 @@ def error_matrix(dt: float, gain: np.ndarray) -> np.ndarray:
     return phi @ (np.eye(3) - np.outer(np.asarray(gain, dtype=float), _C[0]))
 
 
-def eso_gain(dt: float, bandwidth: float) -> np.ndarray:
-    """Current-estimator gain ``L (3,)`` placing the eigenvalues of ``Φ (I − L C)`` all at
-    ``λ = exp(−ω_o dt)`` (the discrete image of the continuous triple pole at ``−ω_o``).
+def eso_gain(dt: float, bandwidth: float, order: int = 3) -> np.ndarray:
+    """Current-estimator gain ``L (n,)`` placing the eigenvalues of ``Φ (I − L C)`` all at
+    ``λ = exp(−ω_o dt)`` (the discrete image of the continuous n-fold pole at ``−ω_o``: the
+    bandwidth parametrisation of an extended state observer) for the chain of ``order`` n states
+    (:func:`chain_matrices`).
 
     Ackermann's formula for the predictor gain ``L_p = Φ L`` (eigenvalues of ``Φ − L_p C``):
-    ``L_p = (Φ − λI)³ O⁻¹ e3`` with the observability matrix ``O = [C; CΦ; CΦ²]``.
+    ``L_p = (Φ − λI)ⁿ O⁻¹ eₙ`` with the observability matrix ``O = [C; CΦ; …; CΦⁿ⁻¹]``.
 
     :param dt: control period (s), > 0.
     :param bandwidth: ω_o (rad/s), > 0.
+    :param order: states of the chain (3: the subsystems' ``[angle, rate, d]``).
     """
     omega = _positive("bandwidth", bandwidth)
-    phi, _ = chain_matrices(dt)
+    phi, _ = chain_matrices(dt, order)
     lam = math.exp(-omega * dt)
-    obs = np.vstack([_C, _C @ phi, _C @ phi @ phi])
-    shifted = phi - lam * np.eye(3)
-    lp = shifted @ shifted @ shifted @ np.linalg.solve(obs, np.array([0.0, 0.0, 1.0]))
+    c = _output_row(order)
+    rows = [c]
+    for _ in range(order - 1):
+        rows.append(rows[-1] @ phi)
+    obs = np.vstack(rows)
+    shifted = phi - lam * np.eye(order)
+    power = shifted
+    for _ in range(order - 1):
+        power = power @ shifted
+    last = np.zeros(order)
+    last[-1] = 1.0
+    lp = power @ np.linalg.solve(obs, last)
     return np.linalg.solve(phi, lp)
 
 

@@ -33,8 +33,17 @@ FIGURE_FILES = {
     13: "fig13_torque_three.png",
 }
 
-LABELS = {"rbcfc": "RBCFC (proposed)", "cbc": "CBC [16]", "afcfc": "AFCFC [30] (reconstructed)"}
-COLORS = {"rbcfc": "tab:red", "cbc": "tab:blue", "afcfc": "tab:green"}
+def _label(controller: str) -> str:
+    """A controller's name in figures (:attr:`fjm_agents.registry.ControllerSpec.label`)."""
+    from fjm_agents.registry import spec_of
+
+    return spec_of(controller).label
+
+
+def _color(controller: str) -> str:
+    from fjm_agents.registry import spec_of
+
+    return spec_of(controller).color
 
 
 def envelope(t: np.ndarray, y: np.ndarray, max_points: int = 5000) -> tuple[np.ndarray, np.ndarray]:
@@ -183,15 +192,15 @@ def _draw(plt, noise: Trajectory, three: Sequence[Trajectory], out_dir: Path, ma
     fig, ax = plt.subplots(figsize=size)
     line(ax, three[0].t, three[0].ref[:, 0], color="k", linestyle="--", label="y_d")
     for tr in three:
-        line(ax, tr.t, tr.x[:, 0], color=COLORS[tr.controller], label=LABELS[tr.controller])
+        line(ax, tr.t, tr.x[:, 0], color=_color(tr.controller), label=_label(tr.controller))
     ax.set(xlabel="t (s)", ylabel="rad", title=f"Figure 10: output y under the three controllers ({sec52})")
     ax.legend(loc="upper right", fontsize=8)
     paths.append(_save(fig, out_dir, 10, dpi))
 
     fig, (ax, ax_log) = plt.subplots(2, 1, figsize=(7.0, 5.2), sharex=True)
     for tr in three:
-        line(ax, tr.t, tr.e1, color=COLORS[tr.controller], label=LABELS[tr.controller])
-        line(ax_log, tr.t, np.maximum(np.abs(tr.e1), 1e-9), color=COLORS[tr.controller])
+        line(ax, tr.t, tr.e1, color=_color(tr.controller), label=_label(tr.controller))
+        line(ax_log, tr.t, np.maximum(np.abs(tr.e1), 1e-9), color=_color(tr.controller))
     ax.set_ylim(*_robust_limits(np.concatenate([tr.e1 for tr in three]), np.concatenate([tr.t for tr in three]), 0.5))
     ax.set(ylabel="e₁ (rad)", title=f"Figure 11: tracking error e₁ under the three controllers ({sec52})")
     ax.legend(loc="upper right", fontsize=8)
@@ -202,7 +211,7 @@ def _draw(plt, noise: Trajectory, three: Sequence[Trajectory], out_dir: Path, ma
 
     fig, ax = plt.subplots(figsize=size)
     for tr in three:
-        line(ax, tr.t, tr.x[:, 2], color=COLORS[tr.controller], label=LABELS[tr.controller])
+        line(ax, tr.t, tr.x[:, 2], color=_color(tr.controller), label=_label(tr.controller))
     theta_all = np.concatenate([tr.x[:, 2] for tr in three])
     ax.set_ylim(*_robust_limits(theta_all, np.concatenate([tr.t for tr in three]), 0.3))
     ax.set(xlabel="t (s)", ylabel="θ = x₃ (rad)",
@@ -214,8 +223,8 @@ def _draw(plt, noise: Trajectory, three: Sequence[Trajectory], out_dir: Path, ma
     for tr in three:
         tu = tr.t[:-1]
         first = tu <= 0.2
-        ax_start.plot(tu[first], tr.u[first], linewidth=0.8, color=COLORS[tr.controller])
-        line(ax, tu, tr.u, color=COLORS[tr.controller], label=LABELS[tr.controller])
+        ax_start.plot(tu[first], tr.u[first], linewidth=0.8, color=_color(tr.controller))
+        line(ax, tu, tr.u, color=_color(tr.controller), label=_label(tr.controller))
     u_all = np.concatenate([tr.u for tr in three])
     ax.set_ylim(*_robust_limits(u_all, np.concatenate([tr.t[:-1] for tr in three]), 0.2))
     ax_start.set(xlabel="t (s)", ylabel="u (N·m)", title="0–0.2 s (full scale)")

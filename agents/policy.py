@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import warnings
 from typing import Any
 
 import numpy as np
 
-from fjm_agents.controller_ids import KIND_IDS
-from fjm_agents.records import STATE_DTYPE, copy_records, new_constants
-from fjm_agents.signals import SIGNALS, new_state
-from fjm_gym._jit import njit_inline
+from fjm_agents.records import SIGNALS, copy_records
+from fjm_agents.registry import ControllerSpec, spec_of
+from fjm_gym._jit import Kernel, njit, placeholder, specialise
 from fjm_gym.params import PAPER_PARAMS, FJMParams, param_differences
 from fjm_gym.sensors import check_measure, observation_size
 
-__all__ = ["ReferencePolicy", "ControllerDivergedError", "EnvMismatchWarning", "ENV_CHECKS"]
+__all__ = ["ReferencePolicy", "ControllerDivergedError", "EnvMismatchWarning", "ENV_CHECKS", "predict_kernel"]
 
 #: Values of a controller's ``env_check`` argument (:meth:`ReferencePolicy.check_env`).
 ENV_CHECKS = ("error", "warn", "ignore")
@@ -24,23 +24,35 @@ ENV_CHECKS = ("error", "warn", "ignore")
 OBS_SIZE = 9  # FJM-v0 observation: measured [q, q̇, θ, θ̇] then y_d … y_d⁽⁴⁾ (encoders: [q, θ, y_d …], 7)
 
 
-@njit_inline
-def act_rows(act, states, c, obs, u_max, actions):
-    """``predict`` of the controller whose compiled step is ``act`` for ``n`` environments: rows
-    of ``obs`` are FJM-v0 observations, 9 entries (full state) or 7 (encoders: ``[q, θ, y_d …]``,
-    given to the controller as ``[q, NaN, θ, NaN]``); ``states`` the controller state records
-    ``(n,)``, ``c`` the array of one constants record. Each controller module compiles it with its own ``act``
-    (inlined: a compiled function passed as an argument would defeat the disk cache)."""
+#: The controller's step (:attr:`fjm_agents.registry.ControllerSpec.step`), given by :func:`predict_kernel`.
+controller_step = placeholder("controller_step", "predict_kernel(kind)")
+
+
+@njit
+def act_rows(states, c, obs, u_max, actions):
+    """``predict`` of the controller this copy is compiled for (:func:`predict_kernel`) for ``n``
+    environments: rows of ``obs`` are FJM-v0 observations, 9 entries (full state) or 7 (encoders:
+    ``[q, θ, y_d …]``, given to the controller as ``[q, NaN, θ, NaN]``); ``states`` the controller
+    state records ``(n,)``, ``c`` the array of one constants record; ``actions`` (n, 1) float32,
+    written. Each step is the controller's own (with its signals and ``sin x[0]``), as the closed
+    loops call it."""
     x = np.empty(4)
     constants = c[0]
     for i in range(obs.shape[0]):
         s = states[i]
         if obs.shape[1] == 7:
             x[0], x[1], x[2], x[3] = obs[i, 0], np.nan, obs[i, 1], np.nan
-            act(s, constants, x, obs[i, 2:7], 0.0, 0.0, u_max)
+            controller_step(s, constants, x, math.sin(x[0]), obs[i, 2:7], 0.0, 0.0, u_max, True)
         else:
-            act(s, constants, obs[i, 0:4], obs[i, 4:9], 0.0, 0.0, u_max)
+            xi = obs[i, 0:4]
+            controller_step(s, constants, xi, math.sin(xi[0]), obs[i, 4:9], 0.0, 0.0, u_max, True)
         actions[i, 0] = np.float32(s.sig.action)
+
+
+@functools.cache
+def predict_kernel(kind: str) -> Kernel:
+    """:func:`act_rows` compiled for the controller ``kind`` (a registered name): its ``predict``."""
+    return specialise(act_rows, kind, controller_step=spec_of(kind).step)
 
 
 class ControllerDivergedError(RuntimeError):
@@ -102,16 +114,14 @@ class ReferencePolicy:
     that episode as diverged.
     """
 
+    #: The controller's name: its :class:`fjm_agents.registry.ControllerSpec` says the rest (its
+    #: compiled step, its records), so this module imports no controller.
     kind: str = ""
-    #: Set by each controller: its compiled step ``act(s, c, x, r, alpha1_residual, torque_residual,
-    #: u_max) -> torque`` (``s`` a state record, ``c`` the constants record, :mod:`fjm_agents.records`)
-    #: and :func:`act_rows` compiled with it, ``act_batch(states, constants, obs, u_max, actions)``
-    #: (record arrays: the states ``(n,)``, :attr:`constants`).
-    #: (The policy reaches its kernels through its class, so this module imports no controller.)
-    _act: Any = None
-    _act_batch: Any = None
     #: The observers this controller can run on encoder angles (``observer=``); () for none.
     observers: tuple[str, ...] = ()
+    #: It reads the measured link angle alone (an output-feedback design): it runs on encoder
+    #: angles without an ``observer=``.
+    reads_link_angle_only: bool = False
 
     def __init__(self, env: Any = None, *, nominal: FJMParams | dict | None = None,
                  dt: float | None = None, u_max: float | None = None, measure: str | None = None,
@@ -140,11 +150,11 @@ class ReferencePolicy:
         self._check_positive(dt=dt, u_max=u_max)
         self.dt = float(dt)
         self.u_max = float(u_max)
-        self.kind_id = KIND_IDS[self.kind]
+        self.kind_id = self.spec.id
         self._check_observer(base, measure, observer)
-        #: The controller's constants, an array of one record of :data:`fjm_agents.records.CONSTANTS_DTYPE`
-        #: (each controller fills its nested record, e.g. ``constants["rbcfc"]["k1"]``).
-        self.constants: np.ndarray = new_constants()
+        #: The controller's constants, an array of one record of its constants dtype
+        #: (``self.spec.records.constants``; each controller fills it, e.g. ``constants["k1"]``).
+        self.constants: np.ndarray = self.spec.records.new_constants()
         self._state: np.ndarray | None = None
         if base is not None:  # an override of dt, u_max or measure that does not fit this env
             self.check_env(base, true_plant=False, stacklevel=4)  # the caller of RBCFC(env, ...)
@@ -172,7 +182,7 @@ class ReferencePolicy:
                              if self.observers else
                              f"{name} has no observer (observer must be None, got {observer!r}); RBCFC(env, "
                              f"observer='eso' or 'kalman') is the output-feedback controller")
-        if self.measure == "encoders" and observer is None:
+        if self.measure == "encoders" and observer is None and not self.reads_link_angle_only:
             raise ValueError(self._needs_full_state())
         self.observer = observer
         self.observation_size = observation_size(self.measure)
@@ -189,10 +199,10 @@ class ReferencePolicy:
         name = type(self).__name__
         what = (f"{name} was built for measure={self.measure!r} ({self.observation_size} observation entries), but "
                 f"{of.format(repr(measure))} ({observation_size(measure)} entries)")
-        if self.observer is None:
+        if self.observer is None and not self.reads_link_angle_only:
             return f"{what}: {self._needs_full_state()}"
-        return (f"{what}: build it from this env ({name}(env, observer={self.observer!r}) runs its observer on the "
-                f"angles of either measurement)")
+        how = f"{name}(env, observer={self.observer!r})" if self.observer is not None else f"{name}(env)"
+        return f"{what}: build it from this env ({how} runs on the angles of either measurement)"
 
     # -- the controller against the env it runs on ---------------------------------------------------
     def _loop_mismatches(self, base: Any) -> list[str]:
@@ -310,10 +320,21 @@ class ReferencePolicy:
         """Forget the internal states; the next ``predict`` starts a new episode."""
         self._state = None
 
+    @classmethod
+    def batch_kernel(cls) -> Kernel:
+        """Its compiled ``predict`` of a batch (:func:`predict_kernel`):
+        ``kernel(states, constants, obs, u_max, actions)``."""
+        return predict_kernel(cls.kind)
+
+    @property
+    def spec(self) -> ControllerSpec:
+        """What the package knows of this controller (:class:`fjm_agents.registry.ControllerSpec`)."""
+        return spec_of(self.kind)
+
     def new_state(self, n: int = 1) -> np.ndarray:
-        """Initial controller states for ``n`` environments (for compiled loops): records of
-        :data:`fjm_agents.records.STATE_DTYPE`, shape ``(n,)``."""
-        return new_state(n)
+        """Initial controller states for ``n`` environments (for compiled loops): records of its
+        state dtype (``self.spec.records.state``), shape ``(n,)``."""
+        return self.spec.records.new_state(n)
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
@@ -321,7 +342,7 @@ class ReferencePolicy:
 
         :param state: None (use and advance the controller's internal state; returns ``None``
             as the state, like a non-recurrent SB3 policy) or a record array ``(n_envs,)`` of
-            :data:`fjm_agents.records.STATE_DTYPE` from :meth:`new_state` or a previous call
+            its state dtype from :meth:`new_state` or a previous call
             (advanced and returned, like a recurrent SB3 policy's; the internal state is not touched).
         :param episode_start: bools, one per environment: restart those rows' controllers.
         :raises ValueError: bad shapes or non-finite observations, a ``state`` that is not such a
@@ -348,8 +369,9 @@ class ReferencePolicy:
         n = obs.shape[0]
         if state is not None:
             shape = np.shape(state)  # () for one record (n = 1)
-            if getattr(state, "dtype", None) != STATE_DTYPE or not (shape == (n,) or (n == 1 and shape == ())):
-                raise ValueError(f"state must have shape ({n}, ) and dtype fjm_agents.records.STATE_DTYPE (from "
+            dtype = self.spec.records.state
+            if getattr(state, "dtype", None) != dtype or not (shape == (n,) or (n == 1 and shape == ())):
+                raise ValueError(f"state must have shape ({n}, ) and {type(self).__name__}'s state dtype (from "
                                  f"new_state({n}) or a previous predict), got shape {np.shape(state)} and dtype "
                                  f"{getattr(state, 'dtype', type(state).__name__)}")
             states = copy_records(np.asarray(state).reshape(n))  # a copy: the caller's array stays as it was
@@ -359,16 +381,16 @@ class ReferencePolicy:
                     f"this {type(self).__name__} is running {self._state.shape[0]} environment(s), got a batch of {n}: "
                     f"call reset() first, or keep one state per environment with state=")
             if self._state is None:
-                self._state = new_state(n)
+                self._state = self.new_state(n)
             states = self._state
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.shape[0] != n:
                 raise ValueError(f"episode_start must have {n} entries, got {starts.shape[0]}")
             if starts.any():
-                states[starts] = new_state(int(starts.sum()))
+                states[starts] = self.new_state(int(starts.sum()))
         actions = np.empty((n, 1), dtype=np.float32)
-        self._act_batch(states, self.constants, obs, self.u_max, actions)
+        predict_kernel(self.kind)(states, self.constants, obs, self.u_max, actions)
         if not np.all(np.isfinite(actions)):
             self._raise_diverged(int(np.flatnonzero(~np.isfinite(actions[:, 0]))[0]), states)
         action = actions[0] if single else actions
@@ -400,7 +422,7 @@ class ReferencePolicy:
 
     @property
     def state(self) -> np.ndarray | None:
-        """The controller states, records ``(n_envs,)`` of :data:`fjm_agents.records.STATE_DTYPE`
+        """The controller states, records ``(n_envs,)`` of its state dtype
         (``state["sig"]`` the signals)."""
         return self._state
 

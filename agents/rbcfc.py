@@ -28,21 +28,69 @@ import numpy as np
 from fjm_agents.command_filter import command_filter_matrices, command_filter_step
 from fjm_agents.compensation import anti_windup_column, compensation_matrices, compensation_step
 from fjm_agents.limited_command_filter import limited_command_filter_matrices, limited_command_filter_step
-from fjm_agents.policy import ReferencePolicy, act_rows
+from fjm_agents.policy import ReferencePolicy
 from fjm_agents.presets import accepts_preset
 from fjm_agents.observers import (
     DEFAULT_BANDWIDTH, DEFAULT_INTENSITY, OBSERVERS, env_measurement_variance, fjm_observer_correct,
     fjm_observer_predict, observer_constants,
 )
-from fjm_agents.records import new_constants
+from fjm_agents.limited_command_filter import LCF_SIZE
+from fjm_agents.observers import OBS_C_SIZE, OBS_STATE_SIZE
+from fjm_agents.records import NOMINAL_FIELDS, Field
+from fjm_agents.registry import ControllerSpec
 from fjm_agents.reso import reso_decay, reso_estimate, reso_step
 from fjm_agents.signals import apply_torque
 from fjm_gym._jit import njit, njit_inline
 
-__all__ = ["RBCFC", "rbcfc_act", "rbcfc_act_sin", "scf_output_step", "default_limits"]
+__all__ = ["RBCFC", "rbcfc_act", "rbcfc_act_sin", "scf_output_step", "default_limits", "FILTER_STATES",
+           "RBCFC_STATES", "RBCFC_CONSTANTS", "SPEC"]
 
-
-# The RBCFC's constants are the nested record ``c.rbcfc`` (fjm_agents.records.RBCFC_FIELDS).
+#: The command filters' and the compensation system's states (the AFCFC has them too).
+FILTER_STATES: tuple[Field, ...] = (
+    ("z", np.float64, (6,), "rad/s, rad/s², rad, rad/s, rad/s, rad/s²",
+     "the three command filters' states [z1, z1d, z2, z2d, z3, z3d]"),
+    ("xi", np.float64, (4,), "rad, rad/s, rad, rad/s", "the compensation system's [ξ1, ξ2, ξ3, ξ4]"),
+)
+#: The RBCFC's internal states (its state record: the signals, these, ``fresh``).
+RBCFC_STATES: tuple[Field, ...] = (
+    ("p1", np.float64, (), "rad/s²", "RESO (8)'s auxiliary state p1 (d̂1 = p1 + β1 q̇)"),
+    ("p2", np.float64, (), "rad/s²", "RESO (9)'s auxiliary state p2 (d̂2 = p2 + β2 θ̇)"),
+    *FILTER_STATES,
+    ("obs", np.float64, (OBS_STATE_SIZE,), "rad, rad/s, rad/s², rad, rad/s, rad/s²",
+     "the output-feedback observer's [q̂, q̂̇, d̂1, θ̂, θ̂̇, d̂2] (fjm_agents.observers)"),
+)
+#: The RBCFC's constants (:class:`fjm_agents.rbcfc.RBCFC`), ``(name, dtype, shape, unit, meaning)``.
+RBCFC_CONSTANTS: tuple[Field, ...] = (
+    ("k1", np.float64, (), "1/s", "backstepping gain k1"),
+    ("k2", np.float64, (), "N·m·s/rad", "k2"),
+    ("k3", np.float64, (), "1/s", "k3"),
+    ("k4", np.float64, (), "N·m·s/rad", "k4"),
+    ("beta1", np.float64, (), "1/s", "RESO (8) gain β1"),
+    ("beta2", np.float64, (), "1/s", "RESO (9) gain β2"),
+    *NOMINAL_FIELDS,
+    ("reso_decay1", np.float64, (), "1", "e^{−β1 dt}, RESO (8)'s decay over a period"),
+    ("reso_decay2", np.float64, (), "1", "e^{−β2 dt}"),
+    ("lemma1", np.int64, (), "", "1: the filters start at z_i(0) = α_i(0) (scf_init='lemma1'); 0: at zero"),
+    ("scf", np.float64, (6,), "", "the command filters' ZOH matrices (fjm_agents.command_filter)"),
+    ("comp", np.float64, (28,), "", "the compensation system's ZOH matrices Φ (4×4), Γ (4×3) (fjm_agents.compensation)"),
+    ("mgl", np.float64, (), "N·m", "MgL of the nominal model"),
+    ("k_over_i", np.float64, (), "1/s²", "K/I"),
+    ("mgl_over_i", np.float64, (), "1/s²", "MgL/I"),
+    ("k_over_j", np.float64, (), "1/s²", "K/J"),
+    ("alpha1_ff_tau", np.float64, (), "s", "τ of the α1 feed-forward τ·ÿ_d (0: the paper's law)"),
+    ("observer", np.int64, (), "", "1: output feedback through fjm_agents.observers; 0: the paper's RESOs"),
+    ("obs", np.float64, (OBS_C_SIZE,), "", "the observers' constants (fjm_agents.observers.fjm_observer_constants)"),
+    ("aware", np.int64, (), "", "1: saturation-aware (limited filters, anti-windup); 0: the paper's filters"),
+    ("lcf", np.float64, (LCF_SIZE,), "",
+     "the limited command filters' matrices (fjm_agents.limited_command_filter)"),
+    ("link_speed_limit", np.float64, (), "rad/s", "filter 1's magnitude limit (inf: none)"),
+    ("link_accel_limit", np.float64, (), "rad/s²", "filter 1's rate limit"),
+    ("deflection_limit", np.float64, (), "rad", "filter 2's window q ± deflection_limit"),
+    ("motor_speed_limit", np.float64, (), "rad/s", "filter 2's rate and filter 3's magnitude limit (inf: none)"),
+    ("motor_accel_limit", np.float64, (), "rad/s²", "filter 3's rate limit"),
+    ("anti_windup", np.float64, (4,), "1/(N·m)·(rad, rad/s, rad, rad/s)",
+     "the anti-windup input column of (16), divided by J (fjm_agents.compensation.anti_windup_column)"),
+)
 
 SATURATIONS = (None, "aware")
 #: The limits of ``saturation="aware"`` (units and defaults: :func:`default_limits`).
@@ -160,7 +208,7 @@ def rbcfc_act(s, c, x, r, alpha1_residual, torque_residual, u_max):
     """One control step of eq. (38): compute the torque from measurement ``x`` and reference
     ``r = [y_d, ẏ_d, …]``, then advance the observers, filters and compensation over the period
     with ``x`` and the applied torque held. ``s`` is the controller's state record
-    (:data:`fjm_agents.records.STATE_DTYPE`), ``c`` its constants record (``c.rbcfc``). Returns the
+    (:data:`RBCFC_STATES`), ``c`` its constants record (:data:`RBCFC_CONSTANTS`). Returns the
     applied torque (N·m)."""
     return rbcfc_act_sin(s, c, x, math.sin(x[0]), r, alpha1_residual, torque_residual, u_max, True)
 
@@ -175,7 +223,7 @@ def rbcfc_act_sin(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, s
         False only where nobody reads them: the episode runner's steps that it does not record
         (writing them is about 5 % of a step's instructions).
     """
-    k = c.rbcfc
+    k = c
     fresh = s.fresh == 1
     s.fresh = 0
     if k.observer:
@@ -254,11 +302,6 @@ def rbcfc_laws(s, k, x1, x2, x3, x4, sin_x1, d1h, d2h, fresh, r, alpha1_residual
     return u, a1, a2, a3
 
 
-@njit
-def rbcfc_act_batch(states, c, obs, u_max, actions):
-    """``predict`` for ``n`` environments (:func:`fjm_agents.policy.act_rows` of :func:`rbcfc_act`)."""
-    act_rows(rbcfc_act, states, c, obs, u_max, actions)
-
 
 class RBCFC(ReferencePolicy):
     """The proposed RESO-based command-filtered backstepping controller, eq. (38).
@@ -320,8 +363,6 @@ class RBCFC(ReferencePolicy):
     """
 
     kind = "rbcfc"
-    _act = staticmethod(rbcfc_act)
-    _act_batch = staticmethod(rbcfc_act_batch)
     observers = OBSERVERS
 
     @accepts_preset
@@ -359,8 +400,8 @@ class RBCFC(ReferencePolicy):
         self.gains = dict(k1=k1, k2=k2, k3=k3, k4=k4, omega_n=omega_n, zeta=zeta, beta1=beta1, beta2=beta2,
                           scf_init=scf_init, xi4_rate=xi4_rate, alpha1_feedforward=alpha1_feedforward)
         p = self.nominal
-        constants = new_constants()
-        c = constants[0]["rbcfc"]  # a view: writes go into the record
+        constants = SPEC.records.new_constants()
+        c = constants[0]  # a view: writes go into the record
         c["k1"], c["k2"], c["k3"], c["k4"] = k1, k2, k3, k4
         c["beta1"], c["beta2"] = beta1, beta2
         c["M"], c["g"], c["L"], c["K"], c["I"], c["J"] = p.as_array()
@@ -399,3 +440,15 @@ class RBCFC(ReferencePolicy):
             self.gains.update(saturation=saturation, **self.limits)
         self.constants = constants
         self._check_sampling()
+
+
+#: The RBCFC as the package knows it (:mod:`fjm_agents.registry`).
+SPEC = ControllerSpec(
+    name="rbcfc", id=0, label="RBCFC (proposed)", step=rbcfc_act_sin, policy=RBCFC, internal=RBCFC_STATES,
+    constants=RBCFC_CONSTANTS, measured_sin=True, measures=("full", "encoders"), k1_law=True, paper=True,
+    color="tab:red",
+    # fjm-tune: ranges containing the Section 5 gains; omega_n·dt <= 0.5 at 10 kHz; the filters' start
+    # is a choice because the zero start's filter-derivative kick dominates the start-up torque peak
+    search_space={"k1": (1.0, 100.0), "k2": (2.5, 500.0), "k3": (0.8, 200.0), "k4": (0.8, 200.0),
+                  "omega_n": (300.0, 5000.0), "zeta": (0.4, 1.5), "beta1": (5.0, 2000.0), "beta2": (5.0, 2000.0),
+                  "scf_init": ["zero", "lemma1"]})

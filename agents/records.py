@@ -1,17 +1,18 @@
-"""The controller layer's record dtypes: its signals, its state and its constants, by name; below
-them the episode runner's records and named tuples of arrays, and FJMResidual-v0's records.
+"""The controller layer's record dtypes: the signals every controller computes, the records each
+controller declares (its state and its constants), and the records built on them: the episode
+runner's, the closed loop's and FJMResidual-v0's.
 
-Each controller keeps, per environment, one record of :data:`STATE_DTYPE`: the *signals* it
-computed at the last control step (``s.sig``, :data:`SIGNALS_DTYPE`: what the paper plots) and
-its *internal states* (observer, filters, compensation, adaptation), which are advanced over the
-control period after the torque is computed. Its constants are one record of
-:data:`CONSTANTS_DTYPE`, with a nested record per controller (``c.rbcfc.k1``, ``c.cbc.k1``,
-``c.afcfc.k1``): a controller fills its own and leaves the others at zero, so every controller's
-compiled step has the same argument types and one compiled loop serves all of them
-(:func:`fjm_agents.controller_kernels.controller_act` dispatches on an id at run time).
+Each controller keeps, per environment, one record of its *state* (:attr:`ControllerRecords.state`):
+the *signals* it computed at the last control step (``s.sig``, :data:`SIGNALS_DTYPE`, the same for
+every controller: what the paper plots), then its own *internal states* (observer, filters,
+compensation, adaptation: the fields its module declares), advanced over the control period after
+the torque is computed, and ``fresh``. Its constants are one record of its own constants dtype
+(:attr:`ControllerRecords.constants`, e.g. ``c.k1``). Each controller's compiled loops are compiled
+for its records alone (:func:`fjm_gym._jit.specialise`): a new controller declares its records in
+its own module (:class:`fjm_agents.registry.ControllerSpec`) and nothing here changes.
 
 In compiled code a kernel takes the record once (``s = states[i]``, ``c = constants[0]``) and
-reads and writes its fields (``s.sig.e1``, ``s.xi[2]``, ``c.rbcfc.k1``); a record points into its
+reads and writes its fields (``s.sig.e1``, ``s.xi[2]``, ``c.k1``); a record points into its
 array, so it is valid only while the array lives and is never stored. Python hands compiled code
 record *arrays* (the states ``(n,)``, the constants as an array of one record), never a single
 record (``np.void``): numba types a record argument from its dtype at every call, ~10 µs, where a
@@ -19,8 +20,7 @@ record array costs 0.1 µs more than a float64 array. A block that a kernel trea
 (the filters ``z``, the compensation ``ξ``, the observer's six entries, a matrix block) is a
 float64 sub-array field. Every float field is float64 (the same numbers as before, bit for bit),
 the flags and counts are int64, so that every field is 8-byte aligned (``align=True``, as
-:mod:`fjm_gym.records`). The dtypes are part of every compiled signature that takes
-them: a changed field recompiles every kernel.
+:mod:`fjm_gym.records`). The dtypes are part of every compiled signature that takes them.
 
 Each field below is listed with its unit; "1" is dimensionless. The state is ``x = [q, q̇, θ, θ̇]``
 (link angle, link speed, motor angle, motor speed; rad, rad/s).
@@ -28,18 +28,18 @@ Each field below is listed with its unit; "1" is dimensionless. The state is ``x
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 
-from fjm_agents.limited_command_filter import LCF_SIZE
-from fjm_agents.observers import OBS_C_SIZE, OBS_STATE_SIZE
 from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, SENSOR, TRUE_VALUES
 
-__all__ = ["SIGNAL_FIELDS", "SIGNALS", "SIGNALS_DTYPE", "STATE_FIELDS", "STATE_DTYPE", "INTERNAL_STATES",
-           "NOMINAL_FIELDS", "RBCFC_FIELDS", "RBCFC_CONSTANTS_DTYPE", "CBC_FIELDS", "CBC_CONSTANTS_DTYPE", "AFCFC_FIELDS",
-           "AFCFC_CONSTANTS_DTYPE", "CONSTANTS_DTYPE", "new_signals", "new_state", "new_constants",
-           "copy_records", "internal_states", "set_internal_states"]
+__all__ = ["Field", "SIGNAL_FIELDS", "SIGNALS", "SIGNALS_DTYPE", "state_fields", "NOMINAL_FIELDS", "ControllerRecords",
+           "new_signals", "copy_records"]
+
+#: A record's field as declared: ``(name, dtype, shape, unit, meaning)``.
+Field = tuple[str, object, tuple[int, ...], str, str]
 
 #: The signals of a control step, ``(name, unit, meaning)``; the fields of :data:`SIGNALS_DTYPE`.
 SIGNAL_FIELDS: tuple[tuple[str, str, str], ...] = (
@@ -83,23 +83,12 @@ SIGNALS: tuple[str, ...] = tuple(name for name, _, _ in SIGNAL_FIELDS)
 #: One control step's signals, one float64 field per name of :data:`SIGNALS`.
 SIGNALS_DTYPE = np.dtype([(name, np.float64) for name in SIGNALS], align=True)
 
-#: The controller state, ``(name, dtype, shape, unit, meaning)``; the fields of :data:`STATE_DTYPE`.
-STATE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("sig", SIGNALS_DTYPE, (), "", "the signals of the last control step (SIGNAL_FIELDS)"),
-    ("p1", np.float64, (), "rad/s²", "RESO (8)'s auxiliary state p1 (d̂1 = p1 + β1 q̇)"),
-    ("p2", np.float64, (), "rad/s²", "RESO (9)'s auxiliary state p2 (d̂2 = p2 + β2 θ̇)"),
-    ("z", np.float64, (6,), "rad/s, rad/s², rad, rad/s, rad/s, rad/s²",
-     "the three command filters' states [z1, z1d, z2, z2d, z3, z3d]"),
-    ("xi", np.float64, (4,), "rad, rad/s, rad, rad/s", "the compensation system's [ξ1, ξ2, ξ3, ξ4]"),
-    ("theta_hat", np.float64, (), "1", "the AFCFC's adaptive parameter θ̂"),
-    ("obs", np.float64, (OBS_STATE_SIZE,), "rad, rad/s, rad/s², rad, rad/s, rad/s²",
-     "the output-feedback observer's [q̂, q̂̇, d̂1, θ̂, θ̂̇, d̂2] (fjm_agents.observers)"),
-    ("fresh", np.int64, (), "", "1 until the first control step (for z_i(0) = α_i(0), Lemma 1)"),
-)
-#: One environment's controller state.
-STATE_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in STATE_FIELDS], align=True)
-#: The internal states that the control period advances, in this order (:func:`internal_states`).
-INTERNAL_STATES = ("p1", "p2", "z", "xi", "theta_hat", "obs")
+def state_fields(internal: Sequence[Field]) -> tuple[Field, ...]:
+    """A controller's state: its signals ``sig``, its ``internal`` states (the fields its module
+    declares, advanced over each control period) and ``fresh``."""
+    return (("sig", SIGNALS_DTYPE, (), "", "the signals of the last control step (SIGNAL_FIELDS)"), *internal,
+            ("fresh", np.int64, (), "", "1 until the first control step (for z_i(0) = α_i(0), Lemma 1)"))
+
 
 #: The nominal model's parameters (:class:`fjm_gym.params.FJMParams`, in its order), in the RBCFC's
 #: and the CBC's constants.
@@ -112,98 +101,13 @@ NOMINAL_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
     ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
 )
 
-#: The RBCFC's constants (:class:`fjm_agents.rbcfc.RBCFC`), ``(name, dtype, shape, unit, meaning)``.
-RBCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("k1", np.float64, (), "1/s", "backstepping gain k1"),
-    ("k2", np.float64, (), "N·m·s/rad", "k2"),
-    ("k3", np.float64, (), "1/s", "k3"),
-    ("k4", np.float64, (), "N·m·s/rad", "k4"),
-    ("beta1", np.float64, (), "1/s", "RESO (8) gain β1"),
-    ("beta2", np.float64, (), "1/s", "RESO (9) gain β2"),
-    *NOMINAL_FIELDS,
-    ("reso_decay1", np.float64, (), "1", "e^{−β1 dt}, RESO (8)'s decay over a period"),
-    ("reso_decay2", np.float64, (), "1", "e^{−β2 dt}"),
-    ("lemma1", np.int64, (), "", "1: the filters start at z_i(0) = α_i(0) (scf_init='lemma1'); 0: at zero"),
-    ("scf", np.float64, (6,), "", "the command filters' ZOH matrices (fjm_agents.command_filter)"),
-    ("comp", np.float64, (28,), "", "the compensation system's ZOH matrices Φ (4×4), Γ (4×3) (fjm_agents.compensation)"),
-    ("mgl", np.float64, (), "N·m", "MgL of the nominal model"),
-    ("k_over_i", np.float64, (), "1/s²", "K/I"),
-    ("mgl_over_i", np.float64, (), "1/s²", "MgL/I"),
-    ("k_over_j", np.float64, (), "1/s²", "K/J"),
-    ("alpha1_ff_tau", np.float64, (), "s", "τ of the α1 feed-forward τ·ÿ_d (0: the paper's law)"),
-    ("observer", np.int64, (), "", "1: output feedback through fjm_agents.observers; 0: the paper's RESOs"),
-    ("obs", np.float64, (OBS_C_SIZE,), "", "the observers' constants (fjm_agents.observers.fjm_observer_constants)"),
-    ("aware", np.int64, (), "", "1: saturation-aware (limited filters, anti-windup); 0: the paper's filters"),
-    ("lcf", np.float64, (LCF_SIZE,), "",
-     "the limited command filters' matrices (fjm_agents.limited_command_filter)"),
-    ("link_speed_limit", np.float64, (), "rad/s", "filter 1's magnitude limit (inf: none)"),
-    ("link_accel_limit", np.float64, (), "rad/s²", "filter 1's rate limit"),
-    ("deflection_limit", np.float64, (), "rad", "filter 2's window q ± deflection_limit"),
-    ("motor_speed_limit", np.float64, (), "rad/s", "filter 2's rate and filter 3's magnitude limit (inf: none)"),
-    ("motor_accel_limit", np.float64, (), "rad/s²", "filter 3's rate limit"),
-    ("anti_windup", np.float64, (4,), "1/(N·m)·(rad, rad/s, rad, rad/s)",
-     "the anti-windup input column of (16), divided by J (fjm_agents.compensation.anti_windup_column)"),
-)
-#: The CBC's constants (:class:`fjm_agents.cbc.CBC`).
-CBC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    *NOMINAL_FIELDS,
-    ("k1", np.float64, (), "1/s", "gain k1 of (52)"),
-    ("k2", np.float64, (), "N·m·s/rad", "k2"),
-    ("k3", np.float64, (), "1/s", "k3"),
-    ("k4", np.float64, (), "N·m·s/rad", "k4"),
-)
-#: The AFCFC's constants (:class:`fjm_agents.afcfc.AFCFC`).
-AFCFC_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("k1", np.float64, (), "1/s", "gain k1 of (53)"),
-    ("k2", np.float64, (), "1/s", "k2"),
-    ("k3", np.float64, (), "1/s", "k3"),
-    ("k4", np.float64, (), "1/s", "k4"),
-    ("K", np.float64, (), "N·m/rad", "nominal joint stiffness"),
-    ("I", np.float64, (), "kg·m²", "nominal link inertia (M of (53))"),
-    ("J", np.float64, (), "kg·m²", "nominal motor inertia"),
-    ("B", np.float64, (), "N·m·s/rad", "motor viscous damping of (53)"),
-    ("l1", np.float64, (), "1", "fuzzy design constant l1"),
-    ("r", np.float64, (), "1", "adaptation gain r"),
-    ("r_bar", np.float64, (), "1/s", "σ-modification leakage r̄"),
-    ("theta0", np.float64, (), "1", "θ̂(0)"),
-    ("n_mf", np.int64, (), "", "Gaussian membership functions per input"),
-    ("span1", np.float64, (), "rad", "the sets' centres on q span ±span1"),
-    ("sigma1", np.float64, (), "rad", "the sets' width on q"),
-    ("span2", np.float64, (), "rad/s", "the sets' centres on q̇ span ±span2"),
-    ("sigma2", np.float64, (), "rad/s", "the sets' width on q̇"),
-    ("dt", np.float64, (), "s", "control period"),
-    ("scf", np.float64, (6,), "", "the command filters' ZOH matrices (fjm_agents.command_filter)"),
-    ("comp", np.float64, (28,), "", "the compensation system's ZOH matrices (fjm_agents.compensation)"),
-)
-
-
 def _dtype(fields) -> np.dtype:
     return np.dtype([(name, dtype, shape) for name, dtype, shape, _, _ in fields], align=True)
-
-
-RBCFC_CONSTANTS_DTYPE = _dtype(RBCFC_FIELDS)
-CBC_CONSTANTS_DTYPE = _dtype(CBC_FIELDS)
-AFCFC_CONSTANTS_DTYPE = _dtype(AFCFC_FIELDS)
-#: A controller's constants: one nested record per controller; a controller fills only its own.
-CONSTANTS_DTYPE = np.dtype([("rbcfc", RBCFC_CONSTANTS_DTYPE), ("cbc", CBC_CONSTANTS_DTYPE),
-                            ("afcfc", AFCFC_CONSTANTS_DTYPE)], align=True)
 
 
 def new_signals(n: int) -> np.ndarray:
     """``n`` signal records, all zero (a recording, :func:`fjm_agents.closed_loop.run_closed_loop`)."""
     return np.zeros(n, dtype=SIGNALS_DTYPE)
-
-
-def new_state(n: int) -> np.ndarray:
-    """``n`` controller states at their initial values: all zero, not yet started (``fresh`` 1)."""
-    s = np.zeros(n, dtype=STATE_DTYPE)
-    s["fresh"] = 1
-    return s
-
-
-def new_constants() -> np.ndarray:
-    """An array of one constants record, all zero (a controller fills its nested record)."""
-    return np.zeros(1, dtype=CONSTANTS_DTYPE)
 
 
 def copy_records(records: np.ndarray) -> np.ndarray:
@@ -214,23 +118,9 @@ def copy_records(records: np.ndarray) -> np.ndarray:
     return np.frombuffer(bytearray(source.tobytes()), dtype=source.dtype).reshape(source.shape)
 
 
-def internal_states(states: np.ndarray) -> np.ndarray:
-    """The :data:`INTERNAL_STATES` of ``states`` (n,) as float64 rows (n, 19), in field order."""
-    return np.concatenate([states[name].reshape(states.shape[0], -1) for name in INTERNAL_STATES], axis=1)
-
-
-def set_internal_states(states: np.ndarray, values: np.ndarray) -> None:
-    """Write rows ``values`` (n, 19) of :func:`internal_states`'s layout into ``states`` (n,)."""
-    start = 0
-    for name in INTERNAL_STATES:
-        width = int(np.prod(STATE_DTYPE[name].shape, dtype=np.int64))
-        states[name] = values[:, start:start + width].reshape(states[name].shape)
-        start += width
-
-
 # -- a learned residual's settings (fjm_agents.residual_channels.residual_inputs) --
 # The episode runner replays a residual (RUN_SETTINGS_DTYPE's "residual") exactly as FJMResidual-v0
-# applies it (RESIDUAL_CONSTANTS_DTYPE's "residual"): both hand this one record to the closed-loop step.
+# applies it (ControllerRecords.residual_constants's "residual"): both hand this one record to the closed-loop step.
 
 __all__ += ["RESIDUAL_SETTINGS_FIELDS", "RESIDUAL_SETTINGS_DTYPE"]
 
@@ -249,65 +139,32 @@ RESIDUAL_SETTINGS_DTYPE = _dtype(RESIDUAL_SETTINGS_FIELDS)
 
 # -- a closed loop's per-episode state (fjm_agents.closed_loop_step.closed_loop_step) --
 # What the one closed-loop step advances, in one record: the episode runner takes an array of one
-# (run_closed_loop's ``loop``); FJMResidual-v0's episode record (RESIDUAL_EPISODE_DTYPE) begins
+# (run_closed_loop's ``loop``); FJMResidual-v0's episode record (ControllerRecords.residual_episode) begins
 # with its fields, at the same offsets, and adds the agent's.
 
-__all__ += ["CLOSED_LOOP_FIELDS", "CLOSED_LOOP_DTYPE", "new_closed_loop"]
-
-#: One closed loop's per-episode state, what :func:`fjm_agents.closed_loop_step.closed_loop_step`
-#: reads and advances, ``(name, dtype, shape, unit, meaning)``; the fields of :data:`CLOSED_LOOP_DTYPE`.
-CLOSED_LOOP_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("s", STATE_DTYPE, (), "",
-     "the controller's state (STATE_DTYPE, the one record of every controller kind), advanced at every control step"),
-    ("plant", PLANT, (), "", "the episode's plant and control period (fjm_gym.records.PLANT), read only"),
-    ("act", ACTUATOR, (), "", "the actuator (fjm_gym.records.ACTUATOR), advanced like the state"),
-    ("out", TRUE_VALUES, (), "", "the true values at x (fjm_gym.records.TRUE_VALUES)"),
-    ("meas", MEASUREMENT, (), "", "the last measurement (fjm_gym.records.MEASUREMENT)"),
-    ("x", np.float64, (4,), "rad, rad/s, rad, rad/s", "the true state [q, q̇, θ, θ̇], advanced in place"),
-    ("b1", np.float64, (), "N·m",
-     "the state part of w1 at x (fjm_gym.disturbances.disturbance_state_part): the next step's first RK4 stage"),
-    ("b2", np.float64, (), "N·m", "the state part of w2 at x"),
-)
-
-CLOSED_LOOP_DTYPE = _dtype(CLOSED_LOOP_FIELDS)
+__all__ += ["closed_loop_fields"]
 
 
-def _closed_loop_at_start() -> bytes:
-    loop = np.zeros(1, CLOSED_LOOP_DTYPE)
-    loop["s"] = new_state(1)
-    return loop.tobytes()
-
-
-# new_closed_loop writes its parts as bytes into a copy of this: numpy allocates a record array of
-# a nested dtype slowly and copies nested records field by field (as copy_records); 4 µs instead of 16
-_CLOSED_LOOP_AT_START = _closed_loop_at_start()
-_CLOSED_LOOP_PARTS = tuple((name, CLOSED_LOOP_DTYPE.fields[name][1], CLOSED_LOOP_DTYPE[name])
-                           for name in ("plant", "act", "x"))
-
-
-def new_closed_loop(plant: np.ndarray, act: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """An array of one :data:`CLOSED_LOOP_DTYPE` record at the start of an episode: the
-    controller's state at its initial values (:func:`new_state`), the plant's and the actuator's
-    records (``plant``, ``act``: arrays of one :data:`fjm_gym.records.PLANT`,
-    :data:`~fjm_gym.records.ACTUATOR` record, as :meth:`fjm_gym.env.FJMEnv.kernel_inputs` returns
-    them) and the state ``x`` (4 float64); ``out``, ``meas``, ``b1``, ``b2`` are zero until the
-    runner computes them at ``x``.
-
-    :raises ValueError: a part of another dtype or size.
-    """
-    raw = bytearray(_CLOSED_LOOP_AT_START)
-    for (name, start, dtype), part in zip(_CLOSED_LOOP_PARTS, (plant, act, x)):
-        part = np.asarray(part)
-        if part.dtype != dtype.base or part.nbytes != dtype.itemsize:
-            raise ValueError(f"{name} must be an array of {dtype} ({dtype.itemsize} bytes), got {part.dtype}, "
-                             f"{part.nbytes} bytes")
-        raw[start:start + part.nbytes] = np.ascontiguousarray(part).tobytes()
-    return np.frombuffer(raw, CLOSED_LOOP_DTYPE)
+def closed_loop_fields(state: np.dtype) -> tuple[Field, ...]:
+    """One closed loop's per-episode state for a controller of state dtype ``state``: what
+    :func:`fjm_agents.closed_loop_step.closed_loop_step` reads and advances (the fields of
+    :attr:`ControllerRecords.closed_loop`)."""
+    return (
+        ("s", state, (), "", "the controller's state (its ControllerRecords.state), advanced at every control step"),
+        ("plant", PLANT, (), "", "the episode's plant and control period (fjm_gym.records.PLANT), read only"),
+        ("act", ACTUATOR, (), "", "the actuator (fjm_gym.records.ACTUATOR), advanced like the state"),
+        ("out", TRUE_VALUES, (), "", "the true values at x (fjm_gym.records.TRUE_VALUES)"),
+        ("meas", MEASUREMENT, (), "", "the last measurement (fjm_gym.records.MEASUREMENT)"),
+        ("x", np.float64, (4,), "rad, rad/s, rad, rad/s", "the true state [q, q̇, θ, θ̇], advanced in place"),
+        ("b1", np.float64, (), "N·m",
+         "the state part of w1 at x (fjm_gym.disturbances.disturbance_state_part): the next step's first RK4 stage"),
+        ("b2", np.float64, (), "N·m", "the state part of w2 at x"),
+    )
 
 
 # -- the episode runner (fjm_agents.closed_loop.run_closed_loop) --
 # It takes an array of one record of its settings (RUN_SETTINGS_DTYPE) and one of the closed
-# loop's state (CLOSED_LOOP_DTYPE), writes the episode's metrics into an array of one
+# loop's state (ControllerRecords.closed_loop), writes the episode's metrics into an array of one
 # METRICS_DTYPE record and records into a Recording of arrays.
 
 __all__ += ["RUN_SETTINGS_FIELDS", "RUN_SETTINGS_DTYPE", "METRICS_FIELDS", "METRICS_DTYPE", "Recording"]
@@ -317,7 +174,7 @@ __all__ += ["RUN_SETTINGS_FIELDS", "RUN_SETTINGS_DTYPE", "METRICS_FIELDS", "METR
 #: the learned residual replayed (as FJMResidual-v0 applies it,
 #: :func:`fjm_agents.residual_channels.residual_inputs`).
 RUN_SETTINGS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("kind", np.int64, (), "", "the controller's id (fjm_agents.controller_ids.KIND_IDS; NONE_ID: the residual alone)"),
+    ("kind", np.int64, (), "", "the controller's id (fjm_agents.registry.ControllerSpec.id; 3: the residual alone)"),
     ("u_max", np.float64, (), "N·m", "the controller's torque of the action 1"),
     ("n_steps", np.int64, (), "", "control steps to run (fewer when the plant diverges)"),
     ("mse_lo", np.float64, (), "s", "start of the MSE window (MetricDefinitions.mse_window[0])"),
@@ -376,17 +233,16 @@ class Recording(NamedTuple):
 
 # -- FJMResidual-v0 (fjm_agents.residual_env, fjm_agents.residual_vector_env) --
 # Its compiled agent step (fjm_agents.residual_kernel.residual_agent_step) takes an array of one
-# record of the env's constants (RESIDUAL_CONSTANTS_DTYPE) and an array of episode records
-# (RESIDUAL_EPISODE_DTYPE: one for FJMResidualEnv, one per copy for FJMResidualVectorEnv), which
+# record of the env's constants (ControllerRecords.residual_constants) and an array of episode records
+# (ControllerRecords.residual_episode: one for FJMResidualEnv, one per copy for FJMResidualVectorEnv), which
 # nest the base controller's records and the plant layer's (fjm_gym.records), and an array of
 # as many shadow episodes (the base-only runs of reward_baseline="base", the same dtype); the
 # vector env writes one info record per copy (RESIDUAL_VECTOR_INFO_DTYPE).
 # The residual's unit is its channel's (fjm_agents.residual_channels): rad/s for "alpha1", N·m
 # for "torque", 1 for "k1-scale" (ln of k1's factor), written "res" below.
 
-__all__ += ["RESIDUAL_OBSERVATION_SIZE", "RESIDUAL_CONSTANTS_FIELDS", "RESIDUAL_CONSTANTS_DTYPE",
-            "RESIDUAL_EPISODE_FIELDS", "RESIDUAL_EPISODE_DTYPE", "RESIDUAL_VECTOR_INFO_FIELDS",
-            "RESIDUAL_VECTOR_INFO_DTYPE"]
+__all__ += ["RESIDUAL_OBSERVATION_SIZE", "residual_constants_fields", "residual_episode_fields",
+            "RESIDUAL_VECTOR_INFO_FIELDS", "RESIDUAL_VECTOR_INFO_DTYPE"]
 
 #: Entries of FJMResidual-v0's float64 observation (``len(fjm_agents.residual_env.OBSERVATION_NAMES)``;
 #: ``tests/test_residual_vector_env.py`` keeps the two equal).
@@ -396,10 +252,13 @@ RESIDUAL_OBSERVATION_SIZE = 14
 #: :class:`fjm_agents.residual_vector_env.FJMResidualVectorEnv`) holds constant over its agent
 #: steps, ``(name, dtype, shape, unit, meaning)``: the base controller, the sensor, the residual's
 #: settings and the reward's weights.
-RESIDUAL_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    ("c", CONSTANTS_DTYPE, (), "", "the base controller's constants (CONSTANTS_DTYPE; all zero for base='none')"),
+def residual_constants_fields(constants: np.dtype) -> tuple[Field, ...]:
+    """FJMResidual-v0's constants for a base controller of constants dtype ``constants`` (the
+    fields of :attr:`ControllerRecords.residual_constants`)."""
+    return (
+    ("c", constants, (), "", "the base controller's constants (its ControllerRecords.constants)"),
     ("sensor", SENSOR, (), "", "the measurement model (fjm_gym.records.SENSOR), set at each reset"),
-    ("kind", np.int64, (), "", "the base controller's id (fjm_agents.controller_ids)"),
+    ("kind", np.int64, (), "", "the base controller's id (fjm_agents.registry.ControllerSpec.id)"),
     ("u_max", np.float64, (), "N·m", "torque of the action 1"),
     ("action_every", np.int64, (), "", "control steps per agent step"),
     ("residual", RESIDUAL_SETTINGS_DTYPE, (), "",
@@ -422,15 +281,18 @@ RESIDUAL_CONSTANTS_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], 
     # The compiled step reads the exponent 2.0 of the chatter penalty at run time: Python's
     # (a − a_prev) ** 2 is libm's pow, which a constant exponent would let LLVM make a product.
     ("chatter_exponent", np.float64, (), "1", "2.0"),
-)
+    )
 
 #: One FJMResidual-v0 episode, what its agent steps advance in place (``(name, dtype, shape, unit,
 #: meaning)``). The parts whose length varies (the disturbance and reference tables, the noise
 #: ring, the time-terms rows) stay float64 arrays beside it.
-RESIDUAL_EPISODE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ...] = (
-    # first the closed loop's state (s, plant, act, out, meas, x, b1, b2), at CLOSED_LOOP_DTYPE's offsets:
-    # the episode record is a closed-loop record that the one closed-loop step advances
-    *CLOSED_LOOP_FIELDS,
+def residual_episode_fields(closed_loop: Sequence[Field]) -> tuple[Field, ...]:
+    """One FJMResidual-v0 episode for the closed loop's fields ``closed_loop``
+    (:func:`closed_loop_fields`): first those, at their offsets (the episode record is a
+    closed-loop record that the one closed-loop step advances), then the agent's (the fields of
+    :attr:`ControllerRecords.residual_episode`)."""
+    return (
+    *closed_loop,
     ("k", np.int64, (), "", "control step index of x (time k·dt)"),
     ("elapsed", np.int64, (), "", "the vector env's agent steps since the reset, as gymnasium.wrappers.TimeLimit counts them"),
     ("n_dist", np.int64, (), "", "rows of the episode's disturbance table"),
@@ -444,7 +306,7 @@ RESIDUAL_EPISODE_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str], ..
     ("alive", np.int64, (), "",
      "a shadow base-only run of reward_baseline='base': 1 until it diverges, then 0 (the reward is then the plain "
      "one); not read in an agent's own episode"),
-)
+    )
 
 #: The info of one copy after an agent step; the env's info dict returns the fields of a
 #: record array of these as views (FJMResidual-v0's ``step`` info, in its order).
@@ -460,6 +322,86 @@ RESIDUAL_VECTOR_INFO_FIELDS: tuple[tuple[str, object, tuple[int, ...], str, str]
     ("diverged", np.bool_, (), "", "the plant diverged (terminated)"),
 )
 
-RESIDUAL_CONSTANTS_DTYPE = _dtype(RESIDUAL_CONSTANTS_FIELDS)
-RESIDUAL_EPISODE_DTYPE = _dtype(RESIDUAL_EPISODE_FIELDS)
 RESIDUAL_VECTOR_INFO_DTYPE = _dtype(RESIDUAL_VECTOR_INFO_FIELDS)
+
+
+# -- one controller's records, and those built on them --
+
+class ControllerRecords:
+    """The record dtypes of one controller and of what nests it, built from what its module
+    declares (:class:`fjm_agents.registry.ControllerSpec`): its state and constants, the closed
+    loop's record (:func:`closed_loop_fields`), FJMResidual-v0's episode and constants
+    (:func:`residual_episode_fields`, :func:`residual_constants_fields`).
+
+    :param internal: the controller's internal states (fields), in its state between the signals
+        and ``fresh`` (:func:`state_fields`).
+    :param constants: its constants (fields).
+    """
+
+    def __init__(self, internal: Sequence[Field], constants: Sequence[Field]) -> None:
+        self.internal_fields: tuple[Field, ...] = tuple(internal)
+        #: The internal states' names, in field order (:meth:`internal_states`).
+        self.internal_names: tuple[str, ...] = tuple(row[0] for row in self.internal_fields)
+        self.state_fields = state_fields(self.internal_fields)
+        #: One environment's controller state.
+        self.state: np.dtype = _dtype(self.state_fields)
+        self.constants_fields: tuple[Field, ...] = tuple(constants)
+        #: The controller's constants.
+        self.constants: np.dtype = _dtype(self.constants_fields)
+        self.closed_loop_fields = closed_loop_fields(self.state)
+        #: One closed loop's per-episode state (:func:`fjm_agents.closed_loop_step.closed_loop_step`).
+        self.closed_loop: np.dtype = _dtype(self.closed_loop_fields)
+        self.residual_constants_fields = residual_constants_fields(self.constants)
+        self.residual_constants: np.dtype = _dtype(self.residual_constants_fields)
+        self.residual_episode_fields = residual_episode_fields(self.closed_loop_fields)
+        self.residual_episode: np.dtype = _dtype(self.residual_episode_fields)
+        loop = np.zeros(1, self.closed_loop)
+        loop["s"] = self.new_state(1)
+        # new_closed_loop writes its parts as bytes into a copy of this: numpy allocates a record array
+        # of a nested dtype slowly and copies nested records field by field (as copy_records)
+        self._loop_at_start = loop.tobytes()
+        self._loop_parts = tuple((name, self.closed_loop.fields[name][1], self.closed_loop[name])
+                                 for name in ("plant", "act", "x"))
+
+    def new_state(self, n: int) -> np.ndarray:
+        """``n`` controller states at their initial values: all zero, not yet started (``fresh`` 1)."""
+        s = np.zeros(n, dtype=self.state)
+        s["fresh"] = 1
+        return s
+
+    def new_constants(self) -> np.ndarray:
+        """An array of one constants record, all zero (the controller fills it)."""
+        return np.zeros(1, dtype=self.constants)
+
+    def internal_states(self, states: np.ndarray) -> np.ndarray:
+        """The internal states of ``states`` (n,) as float64 rows (n, width), in field order."""
+        if not self.internal_names:
+            return np.zeros((states.shape[0], 0))
+        return np.concatenate([states[name].reshape(states.shape[0], -1) for name in self.internal_names], axis=1)
+
+    def set_internal_states(self, states: np.ndarray, values: np.ndarray) -> None:
+        """Write rows ``values`` (n, width) of :meth:`internal_states`'s layout into ``states`` (n,)."""
+        start = 0
+        for name in self.internal_names:
+            width = int(np.prod(self.state[name].shape, dtype=np.int64))
+            states[name] = values[:, start:start + width].reshape(states[name].shape)
+            start += width
+
+    def new_closed_loop(self, plant: np.ndarray, act: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """An array of one :attr:`closed_loop` record at the start of an episode: the controller's
+        state at its initial values (:meth:`new_state`), the plant's and the actuator's records
+        (``plant``, ``act``: arrays of one :data:`fjm_gym.records.PLANT`,
+        :data:`~fjm_gym.records.ACTUATOR` record, as :meth:`fjm_gym.env.FJMEnv.kernel_inputs`
+        returns them) and the state ``x`` (4 float64); ``out``, ``meas``, ``b1``, ``b2`` are zero
+        until the runner computes them at ``x``.
+
+        :raises ValueError: a part of another dtype or size.
+        """
+        raw = bytearray(self._loop_at_start)
+        for (name, start, dtype), part in zip(self._loop_parts, (plant, act, x)):
+            part = np.asarray(part)
+            if part.dtype != dtype.base or part.nbytes != dtype.itemsize:
+                raise ValueError(f"{name} must be an array of {dtype} ({dtype.itemsize} bytes), got {part.dtype}, "
+                                 f"{part.nbytes} bytes")
+            raw[start:start + part.nbytes] = np.ascontiguousarray(part).tobytes()
+        return np.frombuffer(raw, self.closed_loop)

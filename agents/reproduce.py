@@ -34,12 +34,14 @@ from typing import Any, Sequence
 import numpy as np
 
 from fjm_agents._cli import integer, number, output_folder, require_extras
+from fjm_agents.registry import controller_names
 
 _T_IMPORT = time.perf_counter()
 
 __all__ = ["Run", "Outcome", "section5_runs", "opposite_w1", "simulate_run", "run_outcome", "run_all", "reproduce", "main"]
 
-CONTROLLERS = ("rbcfc", "cbc", "afcfc")
+#: The paper's controllers (Section 5): those registered with ``paper=True`` (:mod:`fjm_agents.registry`).
+CONTROLLERS = controller_names(paper=True)
 FIGURE_NUMBERS = tuple(range(4, 14))
 #: The runs whose trajectories are saved (.npz) and plotted.
 KEPT = ("paper/rbcfc", "paper/cbc", "paper/afcfc", "paper-noise/rbcfc")

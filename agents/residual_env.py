@@ -13,7 +13,8 @@ from gymnasium import spaces
 
 from fjm_gym.dynamics import time_terms_width
 from fjm_gym.env import FJMEnv, action_to_float, check_seed
-from fjm_agents.records import RESIDUAL_CONSTANTS_DTYPE, RESIDUAL_EPISODE_DTYPE, copy_records
+from fjm_agents.records import copy_records
+from fjm_agents.registry import controller_names, spec_of
 from fjm_agents.residual_channels import CHANNEL_NONE
 from fjm_agents.residual_kernel import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, agent_step_for
 from fjm_gym.step_kernel import NOISE_BLOCK, observe
@@ -22,8 +23,17 @@ __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
 
 RESIDUAL_MODES = ("alpha1", "torque", "k1-scale")
 #: Bases whose α1 law is ``−k1 e1 + ẏ_d`` with a k1 that ``residual="k1-scale"`` can schedule.
-K1_SCALE_BASES = ("rbcfc", "afcfc")
-BASES = ("rbcfc", "cbc", "afcfc", "none")
+
+
+def __getattr__(name: str):
+    """``BASES`` (the base controllers: every registered one and ``"none"``) and ``K1_SCALE_BASES``
+    (those with an α1 = −k1 e1 + ẏ_d law), read from :mod:`fjm_agents.registry` at each use."""
+    if name == "BASES":
+        return controller_names(base_none=True)
+    if name == "K1_SCALE_BASES":
+        return controller_names(k1_law=True)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 #: Upper bound of ``action_every`` (control steps per agent step; 100 s at 10 kHz).
 MAX_ACTION_EVERY = 1_000_000
 #: Upper bound (s) of ``start_time_max`` and of the reset option ``start_time``: a reset runs the
@@ -187,14 +197,16 @@ class FJMResidualEnv(gym.Env):
             raise TypeError(f"env must be an FJM-v0 environment (or a wrapper of one), got {type(inner).__name__}")
         self.fjm: FJMEnv = inner
         self.render_mode = inner.render_mode
-        if base not in BASES:
-            raise ValueError(f"base must be one of {BASES}, got {base!r}")
+        bases = controller_names(base_none=True)
+        if base not in bases:
+            raise ValueError(f"base must be one of {bases}, got {base!r}")
         if residual not in RESIDUAL_MODES:
             raise ValueError(f"residual must be one of {RESIDUAL_MODES}, got {residual!r}")
         if base == "none" and residual != "torque":
             raise ValueError("base='none' has no α1: use residual='torque'")
-        if residual == "k1-scale" and base not in K1_SCALE_BASES:
-            raise ValueError(f"residual='k1-scale' needs a base in {K1_SCALE_BASES} (an α1 = −k1 e1 + ẏ_d law), got {base!r}")
+        if residual == "k1-scale" and base not in controller_names(k1_law=True):
+            raise ValueError(f"residual='k1-scale' needs a base in {controller_names(k1_law=True)} (an α1 = −k1 e1 + "
+                             f"ẏ_d law), got {base!r}")
         for name, v, what in (("action_filter", action_filter, "a finite number >= 0 (s; 0: held action)"),
                               ("k1_scale_limit", k1_scale_limit, "a number > 0 (rad/s; inf: no limit)")):
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
@@ -249,15 +261,15 @@ class FJMResidualEnv(gym.Env):
         self.action_filter_coef = -math.expm1(-inner.dt / self.action_filter) if self.action_filter > 0 else 1.0
 
         from fjm_agents import make_policy
-        from fjm_agents.controller_kernels import KIND_IDS
-        from fjm_agents.records import new_constants, new_state
 
-        self._new_state = new_state
+        #: The base controller as the package knows it (its records: :mod:`fjm_agents.registry`).
+        self.base_spec = spec_of(base)
+        records = self.base_spec.records
         if base == "none":
             if base_kwargs:
                 raise ValueError("base_kwargs must be empty with base='none'")
             self.base_policy = None
-            base_constants = new_constants()
+            base_constants = records.new_constants()
         else:
             if base_kwargs is not None and not isinstance(base_kwargs, Mapping):
                 raise TypeError(f"base_kwargs must be a dict of the {base} controller's keywords or None, got {base_kwargs!r}")
@@ -282,12 +294,12 @@ class FJMResidualEnv(gym.Env):
         self.reward_range = (self.divergence_reward, top)
         # What the compiled agent step reads by name (fjm_agents.records): the constants, and the
         # episode, made again at each reset; the tables beside it are set by reset.
-        consts = np.zeros(1, RESIDUAL_CONSTANTS_DTYPE)
+        consts = np.zeros(1, records.residual_constants)
         channel = {"alpha1": CHANNEL_ALPHA1, "torque": CHANNEL_TORQUE, "k1-scale": CHANNEL_K1_SCALE}[residual]
         k1 = float(self.base_policy.gains["k1"]) if residual == "k1-scale" else 0.0
         for name, value in (
                 # the base's own u_max: the env's, unless it was built with env_check="warn" for another
-                ("c", base_constants), ("kind", KIND_IDS[base]),
+                ("c", base_constants), ("kind", self.base_spec.id),
                 ("u_max", inner.u_max if self.base_policy is None else self.base_policy.u_max),
                 ("action_every", self.action_every),
                 # the residual's settings and those of none, each in RESIDUAL_SETTINGS_DTYPE's order
@@ -301,11 +313,11 @@ class FJMResidualEnv(gym.Env):
                 ("dt", inner.dt), ("full_observation", int(observation == "full")), ("chatter_exponent", 2.0)):
             consts[name] = value
         self._consts = consts
-        self._ep = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
-        self._ep["s"] = new_state(1)
+        self._ep = np.zeros(1, records.residual_episode)
+        self._ep["s"] = records.new_state(1)
         # reward_baseline='base': the shadow base-only run's episode, a copy of the episode at each
         # reset ("alive" 0 until then, and once it diverged; with 'none' never read)
-        self._shadow = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
+        self._shadow = np.zeros(1, records.residual_episode)
         self._warned_true_plant = False  # the base's ModelMismatchWarning was emitted (see reset)
 
     # -- the episode's records (views: never kept, so that a copy of the env keeps them its own) --
@@ -321,7 +333,7 @@ class FJMResidualEnv(gym.Env):
 
     @property
     def _s(self) -> np.ndarray:
-        """The base controller's state (:data:`fjm_agents.records.STATE_DTYPE`, a view of length 1)."""
+        """The base controller's state (its state dtype, a view of length 1)."""
         return self._ep["s"]
 
     @property
@@ -331,7 +343,7 @@ class FJMResidualEnv(gym.Env):
 
     @property
     def _c(self) -> np.ndarray:
-        """The base controller's constants (:data:`fjm_agents.records.CONSTANTS_DTYPE`, a view of
+        """The base controller's constants (its constants dtype, a view of
         length 1 of the env's constants: an edit changes the run)."""
         return self._consts["c"]
 
@@ -403,8 +415,9 @@ class FJMResidualEnv(gym.Env):
             self._warned_true_plant = self.base_policy.check_true_plant(self.fjm, stacklevel=2)
         ki = self.fjm.kernel_inputs()
         dist, ref = ki["dist_terms"], ki["ref_terms"]
-        ep = np.zeros(1, RESIDUAL_EPISODE_DTYPE)
-        ep["s"] = self._new_state(1)
+        records = self.base_spec.records
+        ep = np.zeros(1, records.residual_episode)
+        ep["s"] = records.new_state(1)
         ep["plant"] = ki["plant"]  # the records of the plant and the actuator (fjm_gym.records), at rest
         ep["act"] = ki["act"]
         ep["x"] = ki["x"]

@@ -9,7 +9,7 @@ import numba
 import numpy as np
 
 from fjm_agents.closed_loop_step import closed_loop_step, closed_loop_step_for
-from fjm_agents.records import CLOSED_LOOP_DTYPE
+from fjm_agents.registry import spec_of
 from fjm_agents.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_TORQUE, residual_inputs
 from fjm_gym._jit import Kernel, njit, njit_inline, specialise
 from fjm_gym._views import borrow, borrow_matrix, borrow_prefix, borrow_row
@@ -19,20 +19,21 @@ from fjm_gym.dynamics import step_time_terms
 __all__ = ["CHANNEL_ALPHA1", "CHANNEL_TORQUE", "CHANNEL_K1_SCALE", "residual_inputs", "residual_control_steps",
            "residual_observation", "agent_observation", "residual_agent_step", "agent_step_for"]
 
-#: The closed loop's record type: the episode record's first fields, handed to the one step as such
-#: (:func:`fjm_gym._views.borrow_prefix`), so that the step is the episode runner's, compiled once.
-_CLOSED_LOOP = numba.from_dtype(CLOSED_LOOP_DTYPE)
+#: The closed loop's record type of the base controller (each compiled copy's, :func:`agent_step_for`):
+#: the episode record's first fields, handed to the one step as such (:func:`fjm_gym._views.borrow_prefix`),
+#: so that the step is the episode runner's, compiled once.
+_CLOSED_LOOP = None
 
 
 @njit_inline
 def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n, target, base_only):
     """Run ``n`` control steps of episode ``e`` with the agent's residual ``target`` held.
 
-    :param g: the env's constants, a :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record
+    :param g: the env's constants, a ``records.residual_constants`` record of the base (:class:`fjm_agents.records.ControllerRecords`)
         (the base controller ``g.c``, ``g.kind``, the sensor ``g.sensor``, the residual's settings
         ``g.residual`` and those of none, ``g.base_only_residual``).
-    :param e: the episode, a :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` record, advanced
-        in place: its closed loop's fields (:data:`fjm_agents.records.CLOSED_LOOP_DTYPE`'s: the
+    :param e: the episode, a ``records.residual_episode`` record, advanced
+        in place: its closed loop's fields (``records.closed_loop``'s: the
         state ``e.x``, the base's state ``e.s``, the actuator ``e.act``, the true values ``e.out``
         at step ``e.k`` on entry, the last measurement ``e.meas``, the state parts ``e.b1, e.b2``)
         and the applied residual ``e.filt`` (not ``e.k``: the caller adds the steps done).
@@ -81,8 +82,8 @@ def residual_control_steps(g, e, dist_terms, ref_terms, noise, terms, scratch, n
         else:
             row = scratch
             step_time_terms(k, plant.dt, plant.n_sub, dist_terms, ref_terms, row)
-        # the episode record begins with CLOSED_LOOP_DTYPE's fields: the step advances them in place
-        diverged, u, applied = closed_loop_step(g.kind, borrow_prefix(e, _CLOSED_LOOP), g.c, g.u_max, g.sensor, noise,
+        # the episode record begins with the closed loop's fields: the step advances them in place
+        diverged, u, applied = closed_loop_step(borrow_prefix(e, _CLOSED_LOOP), g.c, g.u_max, g.sensor, noise,
                                                 k % n_noise, residual, target, applied, dist_terms, row, True)
         if diverged:
             done = j
@@ -108,7 +109,7 @@ def residual_observation(e, shown):
     from its last measurement ``e.meas``, its reference ``e.out.ref`` and its base's signals
     ``e.s.sig``, clipped to ±10, with ``shown`` as the previous action, and store the current
     estimates in ``e.d_prev`` for the next call (``e``: a
-    :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` record)."""
+    ``records.residual_episode`` record)."""
     meas = e.meas.x
     ref = e.out.ref
     sig = e.s.sig
@@ -172,12 +173,12 @@ def residual_agent_step(consts, episodes, shadows, i, dist_terms, ref_terms, noi
     step's info values; ``e.k`` is advanced by the steps done and ``e.prev_action`` becomes
     ``action``. Both FJMResidual-v0 envs call it, so the reward is written here alone.
 
-    :param consts: an array of one :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record.
-    :param episodes: an array of :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` records
+    :param consts: an array of one ``records.residual_constants`` record of the base (:class:`fjm_agents.records.ControllerRecords`).
+    :param episodes: an array of ``records.residual_episode`` records
         (one for FJMResidualEnv; the vector env passes all its copies' with the copy's index
         ``i``, as a slice per copy would cost reference counting), of which record ``i`` is
         advanced.
-    :param shadows: as many :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE` records, the
+    :param shadows: as many ``records.residual_episode`` records, the
         shadow base-only runs of ``reward_baseline="base"`` (``g.reward_baseline`` 1; else not
         read): record ``i`` starts as a copy of episode ``i`` at its reset, with ``alive`` 1, and
         runs the base controller alone over each agent step's control steps (the same noise rows
@@ -277,7 +278,8 @@ def residual_agent_step(consts, episodes, shadows, i, dist_terms, ref_terms, noi
 
 @functools.cache
 def agent_step_for(kind: str) -> Kernel:
-    """:func:`residual_agent_step` compiled for the base controller ``kind`` alone (a key of
-    :data:`fjm_agents.controller_ids.KIND_IDS`; ``"none"``: no base)."""
-    steps = specialise(residual_control_steps, kind, closed_loop_step=closed_loop_step_for(kind))
+    """:func:`residual_agent_step` compiled for the base controller ``kind`` alone (a registered
+    name, :mod:`fjm_agents.registry`; ``"none"``: no base)."""
+    loop_type = numba.from_dtype(spec_of(kind).records.closed_loop)
+    steps = specialise(residual_control_steps, kind, closed_loop_step=closed_loop_step_for(kind), _CLOSED_LOOP=loop_type)
     return specialise(residual_agent_step, kind, residual_control_steps=steps)

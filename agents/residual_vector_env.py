@@ -13,7 +13,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 from numba import prange
 
-from fjm_agents.records import RESIDUAL_EPISODE_DTYPE, RESIDUAL_VECTOR_INFO_DTYPE
+from fjm_agents.records import RESIDUAL_VECTOR_INFO_DTYPE
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_agents.residual_kernel import agent_step_for, residual_agent_step
 from fjm_gym._jit import njit, njit_parallel, specialise
@@ -50,12 +50,12 @@ def _agent_steps(actions, skip, copies, shadows, consts, dist, ref, noise, share
 
     :param actions: one float64 action per copy (read for the copies stepped).
     :param skip: bool per copy: not stepped (the copies Gymnasium's next-step autoreset resets).
-    :param copies: the copies' episodes (:data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE`: the
+    :param copies: the copies' episodes (the base's ``records.residual_episode``: the
         base controller's state, the plant's records, the state, step counters, action filter,
         last estimates and observation), advanced in place.
     :param shadows: the copies' shadow base-only runs (the same dtype; read only with
         ``reward_baseline="base"``), advanced in place.
-    :param consts: one :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` record (the base
+    :param consts: one record of the base's ``records.residual_constants`` (the base
         controller's constants, the sensor, the residual's settings and the reward's weights).
     :param dist, ref, noise: the copies' disturbance and reference tables ``(n, rows, 5)``,
         ``(n, rows, 4)`` and noise rings ``(n, rows, 4)``.
@@ -188,13 +188,13 @@ class FJMResidualVectorEnv(NativeVectorEnv):
 
     ## State
 
-    Each copy's episode is one record of :data:`fjm_agents.records.RESIDUAL_EPISODE_DTYPE`, the
+    Each copy's episode is one record of the base controller's ``records.residual_episode``, the
     record FJMResidual-v0 keeps of its own episode (the base controller's state, the plant's records
     of :mod:`fjm_gym.records`, the state, step counters, action filter, last estimates and
     observation), copied from the copy's ``FJMResidualEnv`` at each reset, and with
     ``reward_baseline="base"`` a second such record, the copy's shadow base-only run, copied with
     it (its ``alive`` 0 once it diverged); the constants all copies
-    share are one record of :data:`fjm_agents.records.RESIDUAL_CONSTANTS_DTYPE` (the first copy's,
+    share are one record of the base's ``records.residual_constants`` (the first copy's,
     with the vector env's time limit), the infos one record per copy of
     :data:`fjm_agents.records.RESIDUAL_VECTOR_INFO_DTYPE` (the info dict's entries are views of
     its fields). The compiled step reads them by name.
@@ -256,8 +256,8 @@ class FJMResidualVectorEnv(NativeVectorEnv):
         dist, ref = env._tables
         self._consts["sensor"] = env._consts["sensor"]  # the same measurement model in every copy
         self._arrays = {
-            "copy": np.zeros(n, RESIDUAL_EPISODE_DTYPE),
-            "shadow": np.zeros(n, RESIDUAL_EPISODE_DTYPE),  # reward_baseline="base": the base-only runs
+            "copy": np.zeros(n, env.base_spec.records.residual_episode),
+            "shadow": np.zeros(n, env.base_spec.records.residual_episode),  # reward_baseline="base": base-only runs
             "dist": np.zeros((n, max(1, dist.shape[0]), 5)), "ref": np.zeros((n, max(1, ref.shape[0]), 4)),
             "noise": np.zeros((n, *env._noise.shape)),
             "scratch": np.zeros((n, self._shared.shape[1])),  # each copy's time-only terms beyond the shared ones

@@ -80,25 +80,26 @@ def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 def _radius(cls: type, constants: np.ndarray, u_max: float, nominal: Any, dt: float) -> float:
     """Spectral radius of one period of the sampled closed loop of controller class ``cls``
-    (its compiled step, through ``cls._act_batch``), linearised at the origin."""
-    from fjm_agents.records import internal_states, new_state, set_internal_states
+    (its compiled step, through its ``batch_kernel()``), linearised at the origin."""
+    from fjm_agents.registry import spec_of
 
+    records = spec_of(cls.kind).records
     ad, bd = _plant_zoh(nominal, dt)
-    act_batch = cls._act_batch
+    act_batch = cls.batch_kernel()
     obs = np.zeros((1, 9))  # the state, then a zero reference
     action = np.empty((1, 1), dtype=np.float32)
-    n_int = internal_states(new_state(1)).shape[1]  # the controller's internal states (the signals are outputs only)
+    n_int = records.internal_states(records.new_state(1)).shape[1]  # (the signals are outputs only)
     n = 4 + n_int
 
     def period(z: np.ndarray) -> np.ndarray:
-        s = new_state(1)
-        set_internal_states(s, z[None, 4:])
+        s = records.new_state(1)
+        records.set_internal_states(s, z[None, 4:])
         s["fresh"] = 0  # a running controller, not its first step
         x = z[:4]
         obs[0, :4] = x
         act_batch(s, constants, obs, u_max, action)
         u = s[0]["sig"]["torque"]  # the torque the step returns
-        return np.concatenate([ad @ x + bd * u, internal_states(s)[0]])
+        return np.concatenate([ad @ x + bd * u, records.internal_states(s)[0]])
 
     # Central differences: the loop is linear near the origin up to float32 action rounding,
     # a relative 6e-8 of each column, far below what decides stability.
@@ -135,9 +136,10 @@ def sampled_spectral_radius(policy: Any, dt: float | None = None) -> float:
 @functools.lru_cache(maxsize=1024)
 def _cached_radius(cls: type, constants: bytes, u_max: float, nominal: Any, dt: float) -> float:
     # Every construction checks its controller: a vector env or a sweep builds the same one often.
-    from fjm_agents.records import CONSTANTS_DTYPE
+    from fjm_agents.registry import spec_of
 
-    return _radius(cls, np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy(), u_max, nominal, dt)
+    dtype = spec_of(cls.kind).records.constants
+    return _radius(cls, np.frombuffer(constants, dtype=dtype).copy(), u_max, nominal, dt)
 
 
 @functools.lru_cache(maxsize=256)
@@ -227,22 +229,23 @@ def _step_jacobian(cls: type, constants: bytes, u_max: float) -> tuple[np.ndarra
     columns the state ``x`` then the internal states before it; and the indices of the columns
     kept (as :func:`_radius`: a state that only holds itself says nothing about the loop). It does
     not depend on the plant, so one serves every true plant."""
-    from fjm_agents.records import CONSTANTS_DTYPE, internal_states, new_state, set_internal_states
+    from fjm_agents.registry import spec_of
 
-    c = np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy()
-    act_batch = cls._act_batch
+    records = spec_of(cls.kind).records
+    c = np.frombuffer(constants, dtype=records.constants).copy()
+    act_batch = cls.batch_kernel()
     obs = np.zeros((1, 9))
     action = np.empty((1, 1), dtype=np.float32)
-    n_int = internal_states(new_state(1)).shape[1]
+    n_int = records.internal_states(records.new_state(1)).shape[1]
     n = 4 + n_int
 
     def step(z: np.ndarray) -> np.ndarray:
-        s = new_state(1)
-        set_internal_states(s, z[None, 4:])
+        s = records.new_state(1)
+        records.set_internal_states(s, z[None, 4:])
         s["fresh"] = 0
         obs[0, :4] = z[:4]
         act_batch(s, c, obs, u_max, action)
-        return np.concatenate([[s[0]["sig"]["torque"]], internal_states(s)[0]])
+        return np.concatenate([[s[0]["sig"]["torque"]], records.internal_states(s)[0]])
 
     eps = 1e-6  # as _radius
     jac = np.empty((1 + n_int, n))

@@ -1,19 +1,19 @@
-"""A reference controller's signals and state, shared by all controllers and loops.
+"""A reference controller's signals, shared by all controllers and loops, and the torque they apply.
 
-Each controller keeps one record of :data:`fjm_agents.records.STATE_DTYPE` per environment:
+Each controller keeps one state record per environment (:class:`fjm_agents.records.ControllerRecords`):
 ``s.sig``, the *signals* it computed at the last control step (what the paper plots: d̂_i, α_i,
-z_i, z_id, ξ_i, e_i, v_i, the torque; :data:`SIGNALS`), then its *internal states* (observer,
-filters, compensation, adaptation), which are advanced over the control period after the torque
-is computed. The fields and their units are in :mod:`fjm_agents.records`.
+z_i, z_id, ξ_i, e_i, v_i, the torque; :data:`SIGNALS`), then its own *internal states*, which are
+advanced over the control period after the torque is computed. The fields and their units are in
+:mod:`fjm_agents.records`.
 """
 
 from __future__ import annotations
 
-from fjm_agents.records import SIGNALS, STATE_DTYPE, new_state  # noqa: F401  (re-exported)
+from fjm_agents.records import SIGNALS  # noqa: F401  (re-exported)
 from fjm_gym._jit import njit_inline
 from fjm_gym.actuator import action_of_torque
 
-__all__ = ["SIGNALS", "STATE_DTYPE", "new_state", "apply_torque", "residual_only_step"]
+__all__ = ["SIGNALS", "apply_torque", "residual_only_step"]
 
 
 
@@ -37,5 +37,5 @@ def apply_torque(s, u_cmd, residual_torque, u_max):
 @njit_inline
 def residual_only_step(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals):
     """The closed loops' step without a base controller (FJMResidual-v0's ``base="none"``,
-    :mod:`fjm_agents.controller_kernels`): the torque is the residual alone."""
+    :data:`fjm_agents.registry.NONE`): the torque is the residual alone."""
     return apply_torque(s, 0.0, torque_residual, u_max)

@@ -90,7 +90,19 @@ MAX_EPISODES = 10_000
 #: Longest episode (s) a sweep runs: 10⁷ control steps at 10 kHz.
 MAX_DURATION = 1000.0
 BASE_SCENARIOS = ("paper", "paper-noise", "saturation", "hardware")  # those without per-reset randomisation
-CONTROLLERS = ("rbcfc", "cbc", "afcfc")
+
+
+def __getattr__(name: str):
+    """``CONTROLLERS``: the controllers a sweep can run, every registered one (:mod:`fjm_agents.registry`)."""
+    if name == "CONTROLLERS":
+        return _controllers()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _controllers() -> tuple[str, ...]:
+    from fjm_agents.registry import controller_names
+
+    return controller_names()
 
 
 def _check_type(name: str, value: Any, types: type | tuple[type, ...], what: str) -> None:
@@ -253,8 +265,8 @@ def build_episodes(points: Sequence[dict[str, float]], controllers: Sequence[str
     if controller_kwargs is not None and not isinstance(controller_kwargs, Mapping):
         raise TypeError(f"controller_kwargs must be a dict of controller options, got {type(controller_kwargs).__name__}")
     for c in controllers:
-        if c not in CONTROLLERS:
-            raise ValueError(f"controllers must be among {CONTROLLERS}, got {c!r}")
+        if c not in _controllers():
+            raise ValueError(f"controllers must be among {_controllers()}, got {c!r}")
     base = make_config(scenario)
     dist = base.disturbance
     dist = dict(DISTURBANCE_PRESETS[dist]) if isinstance(dist, str) else dict(dist)
@@ -480,7 +492,8 @@ def _parser() -> argparse.ArgumentParser:
                             help=f"values of {name.replace('_', ' ')}: a list 'a,b,…' or a range 'lo:hi' "
                                  f"(with --sample); default: the scenario's (paper: {default:g})"
                                  + (f"; {_OFF[name]:g}: none" if name in _OFF else ""))
-    parser.add_argument("--controllers", default="rbcfc,cbc,afcfc", help="comma-separated: rbcfc, cbc, afcfc")
+    parser.add_argument("--controllers", default=",".join(_controllers()),
+                        help=f"comma-separated, among {', '.join(_controllers())} (default: all)")
     parser.add_argument("--seeds", type=integer(1), default=1, help="seeds 0 … N−1 per point and controller (default 1)")
     parser.add_argument("--sample", type=integer(0), default=0, help="N random points instead of the grid")
     parser.add_argument("--sample-seed", type=integer(0), default=0, help="seed of the random points (>= 0)")
@@ -518,8 +531,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         values = {n: parse_values(getattr(args, n), PARAMETERS[n][0])
                   for n in PARAMETERS if getattr(args, n) is not None}
         controllers = [c.strip() for c in args.controllers.split(",")]
-        if not all(c in CONTROLLERS for c in controllers):
-            raise ValueError(f"--controllers must be a comma-separated list of {CONTROLLERS}, got {args.controllers!r}")
+        if not all(c in _controllers() for c in controllers):
+            raise ValueError(f"--controllers must be a comma-separated list of {_controllers()}, "
+                             f"got {args.controllers!r}")
         n_points = args.sample or math.prod(len(v) for v in values.values() if isinstance(v, list))
         n_episodes = n_points * len(controllers) * args.seeds
         if n_episodes > args.max_episodes and not args.yes:

@@ -103,20 +103,21 @@ __all__ = [
     "best_feasible", "preset_record", "heldout_seeds", "main",
 ]
 
-#: Each controller's tunable gains: a range ``(low, high)``, sampled on a log scale, or a list
-#: of choices (a named option). The paper's settings (Section 5) lie inside every range. Upper
-#: bounds: ``omega_n·dt <= 0.5`` at the 10 kHz control rate; the observer and backstepping gains
-#: up to ~40× the paper's. The RBCFC's ``scf_init`` (filters started at zero, the paper's, or at
-#: α_i(0) as Lemma 1 allows) is a choice because the zero start's filter-derivative kick, which
-#: grows with omega_n, dominates the start-up torque peak.
-SEARCH_SPACES: dict[str, dict[str, tuple[float, float] | list[str]]] = {
-    "rbcfc": {"k1": (1.0, 100.0), "k2": (2.5, 500.0), "k3": (0.8, 200.0), "k4": (0.8, 200.0),
-              "omega_n": (300.0, 5000.0), "zeta": (0.4, 1.5), "beta1": (5.0, 2000.0), "beta2": (5.0, 2000.0),
-              "scf_init": ["zero", "lemma1"]},
-    "cbc": {"k1": (1.0, 100.0), "k2": (2.5, 500.0), "k3": (0.8, 200.0), "k4": (0.8, 200.0)},
-    "afcfc": {"k1": (1.0, 100.0), "k2": (2.5, 500.0), "k3": (0.8, 200.0), "k4": (0.8, 200.0),
-              "omega_n": (300.0, 5000.0), "zeta": (0.4, 1.5), "r": (0.1, 1000.0), "l1": (0.1, 10.0)},
-}
+def __getattr__(name: str):
+    """``SEARCH_SPACES``: each registered controller's tunable gains, a range ``(low, high)``
+    (sampled on a log scale) or a list of choices (a named option), read from its
+    :attr:`fjm_agents.registry.ControllerSpec.search_space` at each use; the controllers without one
+    are not tunable."""
+    if name == "SEARCH_SPACES":
+        return _search_spaces()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _search_spaces() -> dict[str, dict[str, tuple[float, float] | list[str]]]:
+    from fjm_agents.registry import REGISTRY
+
+    return {name: dict(spec.search_space) for name, spec in REGISTRY.items() if spec.search_space}
+
 
 #: ``--sampler`` choices, and the CMA-ES initial step in the log of the gains (×1.65).
 SAMPLERS = ("tpe", "cmaes")
@@ -401,8 +402,9 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
     """
     optuna = _import_optuna()
     # Everything that can refuse the run comes before any episode runs.
-    if controller not in SEARCH_SPACES:
-        raise TuneRefused(f"controller must be one of {sorted(SEARCH_SPACES)}, got {controller!r}")
+    spaces = _search_spaces()
+    if controller not in spaces:
+        raise TuneRefused(f"controller must be one of {sorted(spaces)}, got {controller!r}")
     for name, value in (("budget", budget), ("peak_ratio", peak_ratio)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
             raise TuneRefused(f"{name} must be a finite number > 0, got {value!r}")
@@ -419,7 +421,7 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
         raise TypeError(f"tuning_set must be a TuningSet, got {type(tuning_set).__name__}")
     if sampler_name not in SAMPLERS:
         raise TuneRefused(f"sampler must be one of {SAMPLERS}, got {sampler_name!r}")
-    space = SEARCH_SPACES[controller]
+    space = spaces[controller]
     for gains in start_from:
         unknown = set(gains) - set(space)
         if unknown:
@@ -548,7 +550,7 @@ def preset_record(study, reference: Reference, trial, *, seed: int, command: str
         "constraints": trial.user_attrs["constraints"],
         "robustness": trial.user_attrs["robustness"],
         "tuning_set": settings["tuning_set"],
-        "search_space": {k: list(v) for k, v in SEARCH_SPACES[controller].items()},
+        "search_space": {k: list(v) for k, v in _search_spaces()[controller].items()},
         "sampler": {"name": settings.get("sampler", "tpe"), "seed": seed},
         "study": {"name": study.study_name, "trials": len(study.trials), "best_trial": trial.number,
                   "runs": study.user_attrs.get("runs", [])},
@@ -567,7 +569,7 @@ def main(argv: list[str] | None = None) -> int:
     lo = PAPER_DEFINITIONS.mse_window[1] + 0.1
     parser = argparse.ArgumentParser(prog="fjm-tune", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--controller", default="rbcfc", choices=sorted(SEARCH_SPACES))
+    parser.add_argument("--controller", default="rbcfc", choices=sorted(_search_spaces()))
     parser.add_argument("--budget", type=number(0, low_open=True), default=2.0,
                         help="RMS torque budget after the transient, N·m (2)")
     parser.add_argument("--n-trials", type=integer(0), default=300,
@@ -626,10 +628,11 @@ def main(argv: list[str] | None = None) -> int:
             gains = preset_gains(preset, args.controller)
         except ValueError as exc:
             parser.error(f"--start-from: {exc}")
-        unknown = set(gains) - set(SEARCH_SPACES[args.controller])
+        tunable = _search_spaces()[args.controller]
+        unknown = set(gains) - set(tunable)
         if unknown:
             parser.error(f"--start-from {preset!r}: gains {sorted(unknown)} are not tunable for {args.controller}; "
-                         f"allowed: {sorted(SEARCH_SPACES[args.controller])}")
+                         f"allowed: {sorted(tunable)}")
         start_from.append(gains)
     require_extras(parser, [("tune", "optuna")] + ([("tune", "cmaes")] if args.sampler == "cmaes" else []))
     if args.storage is not None:

@@ -48,7 +48,7 @@ from fjm_agents import RBCFC
 from fjm_agents import batch
 from fjm_agents.batch import Episode, default_workers, episode_grid, run_batch
 from fjm_agents.closed_loop import new_work, run_closed_loop, run_settings
-from fjm_agents.records import METRICS_DTYPE, Recording, new_closed_loop, new_signals
+from fjm_agents.records import METRICS_DTYPE, Recording, new_signals
 from fjm_gym.dynamics import derivative, fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
 from fjm_gym.references import evaluate_reference
@@ -130,7 +130,7 @@ def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | N
     settings = run_settings("rbcfc", policy.u_max, n)
 
     def run():
-        kernel(settings, new_closed_loop(k["plant"], k["act"], k["x"]), policy.constants, k["sensor"], k["dist_terms"],
+        kernel(settings, policy.spec.records.new_closed_loop(k["plant"], k["act"], k["x"]), policy.constants, k["sensor"], k["dist_terms"],
                k["ref_terms"], none2, table, none1, metrics, new_work(k["substeps"]), no_recording)
 
     run()

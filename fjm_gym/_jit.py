@@ -36,9 +36,13 @@ class Kernel(CPUDispatcher):
 
 def _decorator(**options: Any) -> Callable:
     decorate = numba.njit(cache=CACHING, nogil=True, error_model="numpy", **options)
+    uncached = numba.njit(cache=False, nogil=True, error_model="numpy", **options)
 
     def wrap(function: Callable) -> Kernel:
-        kernel = decorate(function)
+        try:
+            kernel = decorate(function)
+        except RuntimeError:  # numba has no cache for its source (code run by exec): compiled in each process
+            kernel = uncached(function)
         kernel.__class__ = Kernel  # the same object layout: numba's class with one method replaced
         kernel.decorator = wrap
         cache = project_cache(function)  # safe for processes sharing the cache (fjm_gym._cache)
@@ -71,7 +75,8 @@ def specialise(kernel: Kernel, suffix: str, decorate: Callable | None = None, **
         or a plain function (compiled as :data:`njit`).
     :param suffix: a name for the specialisation (an identifier), e.g. the controller's name.
     :param decorate: how to compile the copy (:data:`njit_parallel`, …); None: as ``kernel``.
-    :param kernels: global name -> the kernel it names in the copy.
+    :param kernels: global name -> the kernel it names in the copy (or a constant: a bool or a
+        number is compiled in as such, and its branches are pruned; a numba type).
     """
     function = getattr(kernel, "py_func", kernel)
     decorate = decorate or getattr(kernel, "decorator", njit)
@@ -85,7 +90,8 @@ def specialise(kernel: Kernel, suffix: str, decorate: Callable | None = None, **
     clone.__qualname__ = name
     clone.__module__ = function.__module__
     clone.__doc__ = function.__doc__
-    clone.__fjm_reaches__ = _reaches(function).union(*(_reaches(getattr(k, "py_func", k)) for k in kernels.values()))
+    code = [getattr(k, "py_func", k) for k in kernels.values()]
+    clone.__fjm_reaches__ = _reaches(function).union(*(_reaches(f) for f in code if hasattr(f, "__code__")))
     return decorate(clone)
 
 

@@ -68,7 +68,7 @@ def borrow_block(a, i, n):
 @intrinsic
 def borrow_prefix(typingctx, record, like):
     """The first fields of ``record`` as a record of the type ``like`` (a numba record type, e.g.
-    ``numba.from_dtype(CLOSED_LOOP_DTYPE)`` as a global), where ``record`` begins with exactly those
+    ``numba.from_dtype(records.closed_loop)`` as a global), where ``record`` begins with exactly those
     fields at the same offsets: the same memory, so that a kernel taking ``like`` records is
     compiled once for both (numba would otherwise compile it again for the longer record)."""
     if not isinstance(record, types.Record) or not isinstance(like, types.TypeRef):

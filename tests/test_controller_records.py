@@ -1,4 +1,5 @@
-"""The controller layer's records (fjm_agents.records): their fields, and what the controllers write into them."""
+"""The controller layer's records (fjm_agents.records, fjm_agents.registry): each controller's own
+state and constants, the records built on them, and what the controllers write into them."""
 
 from __future__ import annotations
 
@@ -7,12 +8,12 @@ import numpy as np
 import pytest
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
-from fjm_agents import AFCFC, CBC, RBCFC
+from fjm_agents import AFCFC, CBC, RBCFC, POLICIES, make_policy
 from fjm_agents import records
-from fjm_agents.records import (
-    CONSTANTS_DTYPE, INTERNAL_STATES, SIGNALS, SIGNALS_DTYPE, STATE_DTYPE, copy_records, internal_states, new_state,
-    set_internal_states,
-)
+from fjm_agents.records import SIGNALS, SIGNALS_DTYPE, ControllerRecords, copy_records
+from fjm_agents.registry import NONE, REGISTRY, ControllerSpec, controller_names, register, spec_by_id, spec_of
+
+SPECS = [REGISTRY[name] for name in REGISTRY]
 
 
 def _leaves(dtype, path=""):
@@ -23,45 +24,75 @@ def _leaves(dtype, path=""):
             yield f"{path}.{field}", sub.base
 
 
-@pytest.mark.parametrize("dtype", [SIGNALS_DTYPE, STATE_DTYPE, CONSTANTS_DTYPE], ids=["signals", "state", "constants"])
-def test_fields_are_aligned_float64_or_int64(dtype):
+@pytest.mark.parametrize("spec", SPECS, ids=[s.name for s in SPECS])
+def test_fields_are_aligned_float64_or_int64_and_documented(spec):
     """Float fields float64 (the arithmetic of the packed vectors they replaced, bit for bit), flags
-    and counts int64: every field 8-byte aligned, no padding."""
-    assert dtype.isalignedstruct
-    for field, base in _leaves(dtype):
-        assert base in (np.dtype(np.float64), np.dtype(np.int64)), field
-
-
-def test_every_field_is_documented_with_a_unit_column():
-    tables = {"signals": records.SIGNAL_FIELDS, "state": records.STATE_FIELDS, "rbcfc": records.RBCFC_FIELDS,
-              "cbc": records.CBC_FIELDS, "afcfc": records.AFCFC_FIELDS}
-    for name, table in tables.items():
+    and counts int64: every field 8-byte aligned, no padding; each declared with its meaning."""
+    r = spec.records
+    for dtype in (SIGNALS_DTYPE, r.state, r.constants, r.closed_loop, r.residual_episode):
+        assert dtype.isalignedstruct
+        for field, base in _leaves(dtype):
+            assert base in (np.dtype(np.float64), np.dtype(np.int64)), (spec.name, field)
+    for table in (records.SIGNAL_FIELDS, r.state_fields, r.constants_fields, r.closed_loop_fields,
+                  r.residual_episode_fields, r.residual_constants_fields):
         for row in table:
-            assert row[-1].strip(), (name, row[0])  # the meaning
+            assert len(row) == 5 and row[-1].strip(), (spec.name, row[0])  # the meaning
     assert SIGNALS_DTYPE.names == SIGNALS
-    assert CONSTANTS_DTYPE["rbcfc"].names == tuple(row[0] for row in records.RBCFC_FIELDS)
+    assert r.state.names == ("sig", *r.internal_names, "fresh")
+    assert r.constants.names == tuple(row[0] for row in r.constants_fields)
 
 
-def test_new_state_is_fresh_and_zero():
-    s = new_state(3)
-    assert s.shape == (3,) and s.dtype == STATE_DTYPE
+def test_the_registry_knows_each_controller_once_with_its_class():
+    assert list(controller_names()) == ["rbcfc", "cbc", "afcfc"] == [s for s in POLICIES]
+    assert controller_names(paper=True) == ("rbcfc", "cbc", "afcfc")
+    assert controller_names(k1_law=True) == ("rbcfc", "afcfc")  # the CBC's α1 is analytic, not filtered
+    assert controller_names(base_none=True)[-1] == "none" and spec_of("none") is NONE and NONE.policy is None
+    for spec in SPECS:
+        assert spec_by_id(spec.id) is spec and spec_of(spec.name) is spec
+        if spec.policy is not None:
+            assert POLICIES[spec.name] is spec.policy and spec.policy.kind == spec.name
+    assert len({s.id for s in SPECS}) == len(SPECS)
+    with pytest.raises(ValueError, match=r"unknown controller 'pid'; allowed: \['afcfc', 'cbc', 'none', 'rbcfc'\]"):
+        spec_of("pid")
+    with pytest.raises(ValueError, match="has its name or id already"):
+        register(ControllerSpec(name="other", id=0, label="?", step=NONE.step))
+    with pytest.raises(ValueError, match="lower-case identifier"):
+        register(ControllerSpec(name="My PID", id=99, label="?", step=NONE.step))
+    with pytest.raises(TypeError, match="ReferencePolicy subclass with kind = 'pid'"):
+        register(ControllerSpec(name="pid", id=99, label="?", step=NONE.step, policy=RBCFC))
+    assert "pid" not in REGISTRY and 99 not in {s.id for s in REGISTRY.values()}  # a refused spec is not kept
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=[s.name for s in SPECS])
+def test_new_state_is_fresh_and_zero(spec):
+    r = spec.records
+    s = r.new_state(3)
+    assert s.shape == (3,) and s.dtype == r.state
     assert np.all(s["fresh"] == 1)
-    assert not internal_states(s).any() and not any(s["sig"][name].any() for name in SIGNALS)
+    assert not r.internal_states(s).any() and not any(s["sig"][name].any() for name in SIGNALS)
+
+
+def test_each_controller_keeps_only_its_own_internal_states():
+    widths = {name: REGISTRY[name].records.internal_states(REGISTRY[name].records.new_state(1)).shape[1]
+              for name in REGISTRY}
+    # the RBCFC: p1, p2, z (6), ξ (4), the observer (6); the AFCFC: z, ξ, θ̂; the CBC none
+    assert widths == {"rbcfc": 18, "cbc": 0, "afcfc": 11, "none": 0}
+    assert "theta_hat" not in spec_of("rbcfc").records.state.names and "obs" not in spec_of("afcfc").records.state.names
 
 
 def test_internal_states_round_trip_in_field_order():
-    s = new_state(2)
-    width = internal_states(s).shape[1]
-    assert width == sum(int(np.prod(STATE_DTYPE[name].shape)) for name in INTERNAL_STATES) == 19  # p1, p2, z (6), ξ (4), θ̂, the observer (6)
+    r = spec_of("rbcfc").records
+    s = r.new_state(2)
+    width = r.internal_states(s).shape[1]
     values = np.arange(2 * width, dtype=float).reshape(2, width)
-    set_internal_states(s, values)
-    np.testing.assert_array_equal(internal_states(s), values)
+    r.set_internal_states(s, values)
+    np.testing.assert_array_equal(r.internal_states(s), values)
     assert s[1]["p1"] == width and list(s[0]["xi"]) == [8.0, 9.0, 10.0, 11.0]  # p1, p2, z (6), then ξ
     assert np.all(s["fresh"] == 1)  # not an internal state
 
 
 def test_copy_records_is_an_independent_equal_copy():
-    s = new_state(2)
+    s = spec_of("rbcfc").records.new_state(2)
     s["sig"]["e1"] = [1.5, -2.0]
     s["obs"][1, 3] = 4.0
     c = copy_records(s)
@@ -70,18 +101,26 @@ def test_copy_records_is_an_independent_equal_copy():
     assert s["xi"][0, 0] == 0.0
 
 
-@pytest.mark.parametrize("cls, own", [(RBCFC, "rbcfc"), (CBC, "cbc"), (AFCFC, "afcfc")])
-def test_a_controller_fills_only_its_own_constants(cls, own):
+def test_the_records_of_a_controller_nest_its_state_and_constants():
+    r = ControllerRecords((("q_hat", np.float64, (3,), "rad", "an estimate"),),
+                          (("gain", np.float64, (), "1/s", "a gain"),))
+    assert r.state.names == ("sig", "q_hat", "fresh") and r.constants.names == ("gain",)
+    assert r.closed_loop["s"] == r.state and r.residual_constants["c"] == r.constants
+    n = len(r.closed_loop.names)  # the episode begins with the closed loop's fields, at their offsets
+    assert r.residual_episode.names[:n] == r.closed_loop.names
+    assert all(r.residual_episode.fields[f] == r.closed_loop.fields[f] for f in r.closed_loop.names)
+
+
+@pytest.mark.parametrize("cls", [RBCFC, CBC, AFCFC])
+def test_a_controller_fills_its_own_constants(cls):
     policy = cls(gym.make("FJM-v0"))
     c = policy.constants
-    assert c.shape == (1,) and c.dtype == CONSTANTS_DTYPE
-    assert c[0][own]["k1"] == policy.gains["k1"] == 7.0
-    for other in CONSTANTS_DTYPE.names:
-        if other != own:
-            assert not c[0][other].tobytes().strip(b"\0"), other
+    assert c.shape == (1,) and c.dtype == policy.spec.records.constants
+    assert c[0]["k1"] == policy.gains["k1"] == 7.0
+    assert make_policy(cls.kind, gym.make("FJM-v0")).constants.tobytes() == c.tobytes()
 
 
-def test_predict_writes_the_signals_by_name_and_refuses_a_float_state():
+def test_predict_writes_the_signals_by_name_and_refuses_a_foreign_state():
     env = gym.make("FJM-v0")
     obs, _ = env.reset(seed=0)
     policy = RBCFC(env)
@@ -89,5 +128,7 @@ def test_predict_writes_the_signals_by_name_and_refuses_a_float_state():
     sig = policy.state[0]["sig"]
     assert sig["action"] == action[0] and sig["torque"] == float(action[0]) * env.unwrapped.u_max
     assert policy.signals["e1"] == sig["e1"] == float(obs[0]) - float(obs[4])
-    with pytest.raises(ValueError, match="STATE_DTYPE"):
-        policy.predict(obs, state=np.zeros(len(STATE_DTYPE.names)))
+    with pytest.raises(ValueError, match="RBCFC's state dtype"):
+        policy.predict(obs, state=np.zeros(3))
+    with pytest.raises(ValueError, match="RBCFC's state dtype"):  # another controller's state
+        policy.predict(obs, state=AFCFC(env).new_state(1))

@@ -85,7 +85,6 @@ def test_each_controllers_runner_reaches_its_own_sources_alone():
             # the AFCFC builds on the RBCFC's filter blocks (agents/rbcfc.py); nothing reaches the CBC but itself
             others = {f for k, f in controllers.items() if k != kind} - ({"agents/rbcfc.py"} if kind == "afcfc" else set())
             assert not files & others, (kind, sorted(files & others))
-            assert "agents/controller_kernels.py" not in files
 
 
 def test_the_env_kernels_reach_no_controller():

@@ -100,7 +100,7 @@ def test_the_sources_are_found():
     # The walk must see both packages, or the tests below would pass on nothing.
     assert {"fjm_gym.env", "fjm_gym.step_kernel", "fjm_agents.policy", "fjm_agents.rbcfc",
             "fjm_agents.closed_loop"} <= set(MODULES)
-    assert "fjm_agents.controller_kernels" in GRAPH["fjm_agents.closed_loop_step"]
+    assert "fjm_agents.registry" in GRAPH["fjm_agents.closed_loop_step"]
     assert "fjm_gym.step_kernel" in GRAPH["fjm_gym.env"]
 
 

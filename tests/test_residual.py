@@ -224,7 +224,7 @@ def test_k1_scale_schedules_k1_within_its_bounds(action, factor):
     scheduled = _rollout(env, seed=0, n=300, action=action)
     ref = FJMResidualEnv(scenario="paper")
     ref.reset(seed=0)
-    ref._c["rbcfc"]["k1"] = factor * ref.base_policy.gains["k1"]
+    ref._c["k1"] = factor * ref.base_policy.gains["k1"]
     expected = _rollout_keep_constants(ref, n=300)
     np.testing.assert_allclose(scheduled, expected, rtol=1e-9, atol=1e-12)
     base = _rollout(FJMResidualEnv(scenario="paper"), seed=0, n=300)

@@ -114,16 +114,18 @@ def test_episode_and_constants_records_nest_the_layers_records():
     from fjm_agents import records
     from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, SENSOR, TRUE_VALUES
 
-    for table in (records.RESIDUAL_CONSTANTS_FIELDS, records.RESIDUAL_EPISODE_FIELDS,
-                  records.RESIDUAL_VECTOR_INFO_FIELDS):
+    from fjm_agents.registry import spec_of
+
+    r = spec_of("rbcfc").records  # the default base's
+    for table in (r.residual_constants_fields, r.residual_episode_fields, records.RESIDUAL_VECTOR_INFO_FIELDS):
         for name, dtype, shape, unit, meaning in table:
             assert meaning.strip(), name
-    episode, consts = records.RESIDUAL_EPISODE_DTYPE, records.RESIDUAL_CONSTANTS_DTYPE
-    assert episode.names == tuple(row[0] for row in records.RESIDUAL_EPISODE_FIELDS)
+    episode, consts = r.residual_episode, r.residual_constants
+    assert episode.names == tuple(row[0] for row in r.residual_episode_fields)
     assert episode.isalignedstruct and consts.isalignedstruct
     assert [episode[name] for name in ("s", "plant", "act", "out", "meas")] == [
-        records.STATE_DTYPE, PLANT, ACTUATOR, TRUE_VALUES, MEASUREMENT]
-    assert consts["c"] == records.CONSTANTS_DTYPE and consts["sensor"] == SENSOR
+        r.state, PLANT, ACTUATOR, TRUE_VALUES, MEASUREMENT]
+    assert consts["c"] == r.constants and consts["sensor"] == SENSOR
     vec = FJMResidualVectorEnv(2, scenario="paper-noise")
     vec.reset(seed=4)
     single = gym.make("FJMResidual-v0", scenario="paper-noise").unwrapped

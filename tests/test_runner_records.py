@@ -1,5 +1,5 @@
-"""The episode runner's named inputs (fjm_agents.records: RUN_SETTINGS_DTYPE, CLOSED_LOOP_DTYPE,
-METRICS_DTYPE, Recording) and a direct call of fjm_agents.closed_loop.run_closed_loop."""
+"""The episode runner's named inputs (fjm_agents.records: RUN_SETTINGS_DTYPE, a controller's
+closed-loop record, METRICS_DTYPE, Recording) and a direct call of fjm_agents.closed_loop.run_closed_loop."""
 
 from __future__ import annotations
 
@@ -14,9 +14,11 @@ from fjm_agents import RBCFC
 from fjm_agents import records
 from fjm_agents.batch import Episode, run_batch
 from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings, simulate
-from fjm_agents.controller_kernels import KIND_IDS
+from fjm_agents.registry import spec_of
 from fjm_agents.metrics import PAPER_DEFINITIONS
-from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, Recording, new_closed_loop, new_signals
+from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, Recording, new_signals
+
+new_closed_loop = spec_of("rbcfc").records.new_closed_loop
 from fjm_agents.residual_channels import CHANNEL_K1_SCALE, CHANNEL_NONE
 
 
@@ -49,7 +51,7 @@ def test_run_settings_fills_every_field_by_name():
     assert run.shape == (1,) and run.dtype == RUN_SETTINGS_DTYPE
     r = run[0]
     defs = PAPER_DEFINITIONS
-    expected = {"kind": KIND_IDS["afcfc"], "u_max": 2.5, "n_steps": 40, "mse_lo": defs.mse_window[0],
+    expected = {"kind": spec_of("afcfc").id, "u_max": 2.5, "n_steps": 40, "mse_lo": defs.mse_window[0],
                 "mse_hi": defs.mse_window[1], "steady_start": defs.steady_start,
                 "settle_fraction": defs.settle_fraction, "record_every": 3, "record_signals": 1,
                 "residual.channel": CHANNEL_K1_SCALE, "residual.filt_coef": 0.25, "residual.k1": 7.0,
@@ -146,18 +148,19 @@ def test_without_recorded_signals_the_runner_leaves_the_last_steps_signals_and_t
     assert recorded.sig["e1"][n - 1] != 0.0 and recorded.sig["d1_hat"][n - 1] != 0.0  # written, not left at zero
 
 
-def test_closed_loop_record_is_documented_and_begins_fjmresidual_v0s_episode_record():
-    """Every field of the closed loop's record documented with its unit column; FJMResidual-v0's
-    episode record begins with the same fields at the same offsets (the one closed-loop step
-    reads either)."""
-    from fjm_agents.records import CLOSED_LOOP_DTYPE, CLOSED_LOOP_FIELDS, RESIDUAL_EPISODE_DTYPE
-
-    assert CLOSED_LOOP_DTYPE.isalignedstruct and CLOSED_LOOP_DTYPE.names == tuple(row[0] for row in CLOSED_LOOP_FIELDS)
-    assert all(meaning.strip() for *_, meaning in CLOSED_LOOP_FIELDS)
-    assert CLOSED_LOOP_DTYPE["s"] == records.STATE_DTYPE  # the one state record of every controller kind
-    assert RESIDUAL_EPISODE_DTYPE.names[:len(CLOSED_LOOP_DTYPE.names)] == CLOSED_LOOP_DTYPE.names
-    for name in CLOSED_LOOP_DTYPE.names:
-        assert RESIDUAL_EPISODE_DTYPE.fields[name] == CLOSED_LOOP_DTYPE.fields[name], name
+@pytest.mark.parametrize("name", ["rbcfc", "cbc", "afcfc", "none"])
+def test_closed_loop_record_is_documented_and_begins_fjmresidual_v0s_episode_record(name):
+    """Every field of a controller's closed-loop record documented with its unit column;
+    FJMResidual-v0's episode record (on that base) begins with the same fields at the same offsets
+    (the one closed-loop step reads either)."""
+    r = spec_of(name).records
+    loop, episode = r.closed_loop, r.residual_episode
+    assert loop.isalignedstruct and loop.names == tuple(row[0] for row in r.closed_loop_fields)
+    assert all(meaning.strip() for *_, meaning in r.closed_loop_fields)
+    assert loop["s"] == r.state  # the controller's own state record
+    assert episode.names[:len(loop.names)] == loop.names
+    for field in loop.names:
+        assert episode.fields[field] == loop.fields[field], field
 
 
 def test_the_runner_and_fjmresidual_v0_fill_the_same_closed_loop_record():
@@ -166,7 +169,6 @@ def test_the_runner_and_fjmresidual_v0_fill_the_same_closed_loop_record():
     steps of FJMResidual-v0 at zero action leave the same bytes in every field of the record
     (the controller's state and signals, the plant, the actuator, the true values, the last
     measurement, the state and its state parts), and the state parts are those at the state."""
-    from fjm_agents.records import CLOSED_LOOP_DTYPE
     from fjm_agents.residual_env import FJMResidualEnv
     from fjm_gym.disturbances import disturbance_state_part
 
@@ -189,7 +191,7 @@ def test_the_runner_and_fjmresidual_v0_fill_the_same_closed_loop_record():
                            Recording(x=none2, ref=none2, d=none2, u=none1, meas=none2, sig=new_signals(1)))
     assert done == n
     episode = residual._ep
-    for name in CLOSED_LOOP_DTYPE.names:
+    for name in spec_of("rbcfc").records.closed_loop.names:
         assert episode[name].tobytes() == loop[name].tobytes(), name
     x = loop["x"][0]
     assert not np.array_equal(x, k["x"]) and loop["s"]["fresh"][0] == 0  # advanced
@@ -206,6 +208,6 @@ def test_new_closed_loop_refuses_a_part_of_another_dtype_or_size(part, bad):
     parts = {"plant": k["plant"], "act": k["act"], "x": k["x"]}
     loop = new_closed_loop(**parts)
     assert loop[0]["plant"].tobytes() == k["plant"].tobytes() and loop[0]["act"].tobytes() == k["act"].tobytes()
-    assert np.array_equal(loop[0]["x"], k["x"]) and loop[0]["s"].tobytes() == records.new_state(1).tobytes()
+    assert np.array_equal(loop[0]["x"], k["x"]) and loop[0]["s"].tobytes() == spec_of("rbcfc").records.new_state(1).tobytes()
     with pytest.raises(ValueError, match=f"{part} must be an array of"):
         new_closed_loop(**{**parts, part: bad(k)})
