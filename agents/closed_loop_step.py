@@ -63,9 +63,8 @@ def closed_loop_step(kind, loop, c, u_max, sensor, noise, i, residual, res_targe
     meas = loop.meas
     x = borrow(loop.x)  # (a record field too, but a C view of it is faster to index in the RK4 stages)
     exact = measure(sensor, plant.bound, out, noise, i, meas)
-    # the controllers take plain arrays (a record's nested array is another type: a second compile)
-    mx = borrow(meas.x)
-    mref = borrow(meas.ref)
+    mx = meas.x
+    mref = meas.ref
     sin_q = math.sin(x[0])
     # The RBCFC needs sin of the measured q, the plant's first RK4 stage sin of the true q: one sin
     # when they are the same number: a reading of the true state (``out.x`` is ``x``), told by the
