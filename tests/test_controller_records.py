@@ -33,8 +33,9 @@ def test_fields_are_aligned_float64_or_int64_and_documented(spec):
         assert dtype.isalignedstruct
         for field, base in _leaves(dtype):
             assert base in (np.dtype(np.float64), np.dtype(np.int64)), (spec.name, field)
-    for table in (records.SIGNAL_FIELDS, r.state_fields, r.constants_fields, r.closed_loop_fields,
-                  r.residual_episode_fields, r.residual_constants_fields):
+    assert all(len(row) == 3 and row[-1].strip() for row in records.SIGNAL_FIELDS)  # (name, unit, meaning)
+    for table in (r.state_fields, r.constants_fields, r.closed_loop_fields, r.residual_episode_fields,
+                  r.residual_constants_fields):
         for row in table:
             assert len(row) == 5 and row[-1].strip(), (spec.name, row[0])  # the meaning
     assert SIGNALS_DTYPE.names == SIGNALS
