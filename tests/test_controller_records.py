@@ -44,7 +44,7 @@ def test_fields_are_aligned_float64_or_int64_and_documented(spec):
 
 
 def test_the_registry_knows_each_controller_once_with_its_class():
-    assert list(controller_names()) == ["rbcfc", "cbc", "afcfc"] == [s for s in POLICIES]
+    assert list(controller_names()) == ["rbcfc", "cbc", "afcfc", "ladrc"] == [s for s in POLICIES]
     assert controller_names(paper=True) == ("rbcfc", "cbc", "afcfc")
     assert controller_names(k1_law=True) == ("rbcfc", "afcfc")  # the CBC's α1 is analytic, not filtered
     assert controller_names(base_none=True)[-1] == "none" and spec_of("none") is NONE and NONE.policy is None
@@ -53,7 +53,7 @@ def test_the_registry_knows_each_controller_once_with_its_class():
         if spec.policy is not None:
             assert POLICIES[spec.name] is spec.policy and spec.policy.kind == spec.name
     assert len({s.id for s in SPECS}) == len(SPECS)
-    with pytest.raises(ValueError, match=r"unknown controller 'pid'; allowed: \['afcfc', 'cbc', 'none', 'rbcfc'\]"):
+    with pytest.raises(ValueError, match=r"unknown controller 'pid'; allowed: \['afcfc', 'cbc', 'ladrc', 'none', 'rbcfc'\]"):
         spec_of("pid")
     with pytest.raises(ValueError, match="has its name or id already"):
         register(ControllerSpec(name="other", id=0, label="?", step=NONE.step))
@@ -77,7 +77,7 @@ def test_each_controller_keeps_only_its_own_internal_states():
     widths = {name: REGISTRY[name].records.internal_states(REGISTRY[name].records.new_state(1)).shape[1]
               for name in REGISTRY}
     # the RBCFC: p1, p2, z (6), ξ (4), the observer (6); the AFCFC: z, ξ, θ̂; the CBC none
-    assert widths == {"rbcfc": 18, "cbc": 0, "afcfc": 11, "none": 0}
+    assert widths == {"rbcfc": 18, "cbc": 0, "afcfc": 11, "ladrc": 5, "none": 0}
     assert "theta_hat" not in spec_of("rbcfc").records.state.names and "obs" not in spec_of("afcfc").records.state.names
 
 
