@@ -113,8 +113,11 @@ class LADRC(ReferencePolicy):
         its gains replace the defaults below; gains given explicitly override the preset's.
     :param omega_c: the state feedback's bandwidth ω_c (rad/s): its four poles at −ω_c. Default
         20 rad/s, twice the link's own frequency √(K/I) of the paper's plant.
-    :param omega_o: the observer's bandwidth ω_o (rad/s): its five poles at −ω_o. Default
-        5·ω_c, the ratio of Gao (2003); it must exceed ω_c.
+    :param omega_o: the observer's bandwidth ω_o (rad/s): its five poles at −ω_o; it must exceed
+        ω_c. None (default): ten times the nominal joint's flexible mode ``√(K/I + K/J)`` (1005
+        rad/s for the paper's plant), since the total disturbance the observer tracks holds the
+        spring's oscillation at that frequency (Gao's 3–5 ω_c, far below it, leaves the paper's
+        loop unstable).
     :param b0: the input gain of ``q⁽⁴⁾ = f + b0 u`` (1/(kg·m²·s²)); None (default): ``K/(I J)``
         of the nominal model.
 
@@ -128,12 +131,12 @@ class LADRC(ReferencePolicy):
     def __init__(self, env=None, *, omega_c: float = 20.0, omega_o: float | None = None, b0: float | None = None,
                  **model) -> None:
         super().__init__(env, **model)
-        omega_o = 5.0 * omega_c if omega_o is None else omega_o
+        p = self.nominal
+        omega_o = 10.0 * math.sqrt(p.K / p.I + p.K / p.J) if omega_o is None else omega_o
         self._check_positive(omega_c=omega_c, omega_o=omega_o)
         if not omega_o > omega_c:
             raise ValueError(f"omega_o must exceed omega_c (the observer faster than the loop it serves), got "
                              f"omega_o={omega_o!r}, omega_c={omega_c!r}")
-        p = self.nominal
         if b0 is None:
             b0 = p.K / (p.I * p.J)
         self._check_positive(b0=b0)

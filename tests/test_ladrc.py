@@ -34,14 +34,15 @@ def test_the_observers_error_has_all_five_poles_at_the_bandwidth():
 
 def test_the_gains_are_the_bandwidth_parametrisation():
     env = gym.make("FJM-v0")
-    policy = LADRC(env, omega_c=30.0, omega_o=120.0)
+    policy = LADRC(env, omega_c=30.0, omega_o=1200.0)
     c = policy.constants[0]
     p = env.unwrapped.nominal_params
     assert (c["k1"], c["k2"], c["k3"], c["k4"]) == (30.0 ** 4, 4 * 30.0 ** 3, 6 * 30.0 ** 2, 4 * 30.0)
-    assert c["b0"] == p.K / (p.I * p.J) and policy.gains == {"omega_c": 30.0, "omega_o": 120.0, "b0": c["b0"]}
-    assert LADRC(env, omega_c=10.0).gains["omega_o"] == 50.0  # ω_o = 5 ω_c by default
+    assert c["b0"] == p.K / (p.I * p.J) and policy.gains == {"omega_c": 30.0, "omega_o": 1200.0, "b0": c["b0"]}
+    # by default ten times the joint's flexible mode √(K/I + K/J)
+    assert LADRC(env, omega_c=10.0).gains["omega_o"] == 10.0 * math.sqrt(p.K / p.I + p.K / p.J)
     with pytest.raises(ValueError, match="omega_o must exceed omega_c"):
-        LADRC(env, omega_c=50.0, omega_o=40.0)
+        LADRC(env, omega_c=50.0, omega_o=40.0, sampling_check="ignore")
     with pytest.raises(ValueError, match="omega_c must be a finite number > 0"):
         LADRC(env, omega_c=-1.0)
 
