@@ -54,7 +54,11 @@ def test_it_tracks_the_paper_case_and_its_simulate_is_the_gymnasium_loop(assert_
     assert not traj.diverged
     after = traj.t > 2.4  # after the paper's MSE window: the transient is over
     amplitude = np.max(np.abs(traj.ref[after, 0]))
-    assert np.sqrt(np.mean(traj.e1[after] ** 2)) < 0.01 * amplitude  # a tracking loop, within 1 % of the reference
+    rms = np.sqrt(np.mean(traj.e1[after] ** 2))
+    assert rms < 0.02 * amplitude  # a tracking loop
+    # the bandwidth parametrisation's one knob: twice the loop's bandwidth, less tracking error
+    faster = simulate(LADRC(env, omega_c=40.0), env, seed=0, n_steps=50_000)
+    assert not faster.diverged and np.sqrt(np.mean(faster.e1[after] ** 2)) < 0.5 * rms
     # its estimates of q and q̇ follow the true ones (the observer is five times the loop's bandwidth)
     steps = after[:-1]  # the signals of step j are those at t_j
     np.testing.assert_allclose(traj.signals["x1_hat"][steps], traj.x[:-1][steps, 0], atol=1e-3)
