@@ -485,8 +485,8 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - start
-    # the metrics records as float64 rows (METRICS_DTYPE's fields are float64, in METRICS order); not
-    # np.concatenate of the records, which takes 26 µs per call for a structured dtype
+    # the metrics records as float64 rows (METRICS_DTYPE's fields are float64, in METRICS order):
+    # np.concatenate of structured records is slow
     table = np.array([r[0].view(np.float64) for r in results]).reshape(len(episodes), len(METRICS))
     metrics = {name: table[:, j] for j, name in enumerate(METRICS)}
     metrics["diverged"] = metrics["diverged"] != 0.0

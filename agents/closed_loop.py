@@ -85,7 +85,7 @@ def run_settings(kind: str, u_max: float, n_steps: int, definitions: MetricDefin
               "record_signals": int(record_signals),
               "residual": (res_channel, res_filt_coef, res_k1, res_k1_limit)}  # RESIDUAL_SETTINGS_DTYPE's order
     run = np.zeros(1, RUN_SETTINGS_DTYPE)
-    run[0] = tuple(values[name] for name in RUN_SETTINGS_DTYPE.names)  # one assignment: 4 µs, not 9 by field
+    run[0] = tuple(values[name] for name in RUN_SETTINGS_DTYPE.names)  # one assignment, faster than by field
     return run
 
 
@@ -181,10 +181,8 @@ def _run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, 
     dt = plant.dt
     n_sub = plant.n_sub
     own_terms = borrow(work)  # the time-only terms of a step beyond the shared table
-    # Borrowed views (fjm_gym._views) of the arrays the step passes to inlined kernels: the
-    # same numbers, without counting references in the loop. Needed: with the records in place a
-    # 10 s RBCFC episode takes 140 ns per step with them, 206 ns with plain arrays (CPU time,
-    # medians of 3 on two cores at load 3.5; `python benchmarks/bench_core.py --quick`, figure 4).
+    # Borrowed views (fjm_gym._views) of the arrays the step passes to inlined kernels: the same
+    # numbers, without counting references at every step (`python benchmarks/bench_core.py`, figure 4).
     x, noise = borrow(loop.x), borrow_matrix(noise)
     dist_terms, ref_terms = borrow_matrix(dist_terms), borrow_matrix(ref_terms)
     observe(plant, 0.0, x, dist_terms, ref_terms, out)
@@ -273,11 +271,9 @@ def _run_closed_loop(run, loop, c, sensor, dist_terms, ref_terms, noise, terms, 
         elif au > max_u_transient:
             max_u_transient = au
     if rec_every > 0:
-        # d = w / inertia at the time points after 0, divided here in one pass over the recording:
-        # the divisions of true_disturbances, the same numbers, but out of the loop, where they
-        # made a 10 s episode recorded at 10 kHz 0.4 ms slower (0.84 -> 0.42 ms for the recording
-        # in one run of a throwaway timing of run_batch, no page faults; bench_batch.py in
-        # docs/core.md for the side by side)
+        # d = w / inertia at the time points after 0, divided in one pass over the recording: the
+        # divisions of true_disturbances, the same numbers, off the loop's critical path
+        # (`python benchmarks/bench_batch.py`, the recorded episode)
         n_points = done // rec_every + 1
         divide_disturbance_numerators(plant, rec_d.reshape(-1)[2:2 * n_points])
     m = metrics[0]

@@ -15,8 +15,8 @@ In compiled code a kernel takes the record once (``s = states[i]``, ``c = consta
 reads and writes its fields (``s.sig.e1``, ``s.xi[2]``, ``c.k1``); a record points into its
 array, so it is valid only while the array lives and is never stored. Python hands compiled code
 record *arrays* (the states ``(n,)``, the constants as an array of one record), never a single
-record (``np.void``): numba types a record argument from its dtype at every call, ~10 µs, where a
-record array costs 0.1 µs more than a float64 array. A block that a kernel treats as a vector
+record (``np.void``): numba types a record argument from its dtype at every call, where a record
+array costs hardly more than a float64 array (``python benchmarks/bench_env.py``). A block that a kernel treats as a vector
 (the filters ``z``, the compensation ``ξ``, the observer's six entries, a matrix block) is a
 float64 sub-array field. Every float field is float64 (the same numbers as before, bit for bit),
 the flags and counts are int64, so that every field is 8-byte aligned (``align=True``, as
@@ -112,8 +112,7 @@ def new_signals(n: int) -> np.ndarray:
 
 def copy_records(records: np.ndarray) -> np.ndarray:
     """A writable C-contiguous copy of a record array, made from its bytes: numpy copies a nested
-    structured dtype field by field (16 µs for one controller state) and even allocates one slowly
-    (4 µs); this takes ~1 µs."""
+    structured dtype field by field and even allocates one slowly; this copies the bytes."""
     source = np.ascontiguousarray(records)
     return np.frombuffer(bytearray(source.tobytes()), dtype=source.dtype).reshape(source.shape)
 

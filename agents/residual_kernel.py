@@ -207,12 +207,8 @@ def residual_agent_step(consts, episodes, shadows, i, dist_terms, ref_terms, noi
     the applied action at the step's end, ``e.filt / residual_scale``.
 
     Every plain array must be C-contiguous: the control steps read borrowed views of them
-    (:mod:`fjm_gym._views`). Needed: without them numba counts references to the arrays at every
-    control step. Measured side by side (CPU time per control step of the vector env's 64 copies,
-    two loaded cores, load 4.7, before the controller's state became a record): 398 ns before
-    (plain arrays, time-only terms computed at each step), 442 ns with the vector env's shared
-    time-only terms but plain arrays, 244 ns with views but without the shared terms, 181 ns with
-    both (``python benchmarks/bench_residual_vector.py`` measures the last). The records
+    (:mod:`fjm_gym._views`), without which numba counts references to the arrays at every control
+    step (``python benchmarks/bench_residual_vector.py``). The records
     (:mod:`fjm_agents.records`) need no view: a record and its nested fields point into their
     array without a reference count.
     """

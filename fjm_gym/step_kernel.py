@@ -207,8 +207,9 @@ def fjm_step(plant, sensor, x, a, act, dist_terms, row, b1_0, b2_0, noise, i, ou
 
 
 # -- the packed step used by FJMEnv.step ---------------------------------------------------------
-# A call of a compiled function costs about 40 ns per array argument, more than the RK4 step
-# itself, so FJMEnv keeps everything one episode needs in two arrays: the header, an
+# A compiled function's dispatcher checks each argument at each call, which costs more than the
+# RK4 step itself (`python benchmarks/bench_env.py`), so FJMEnv keeps everything one episode needs
+# in two arrays: the header, an
 # :data:`fjm_gym.records.EPISODE` array of length 1, and a float64 buffer of what varies in
 # length: the noise block, the disturbance table, the reference table and the row of time-only
 # terms of the current step (:func:`episode_tables`).

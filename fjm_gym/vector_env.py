@@ -72,8 +72,8 @@ def _prefetch_row(table, k):
     The copies step at their own step index ``k`` (random actions make them reset at different
     times), so each copy reads a different row of the shared table of time-only terms, ~10 MB
     for an episode of 10⁵ steps: without a prefetch most rows miss the L2 cache and a copy waits
-    for them (measured: 205 instead of 117 ns per copy step, 1024 copies at random step indices,
-    one core). Prefetched while the copies before it step, the row has arrived when it is read.
+    for them (``python benchmarks/bench_vector_parallel.py``, copies at spread step indices).
+    Prefetched while the copies before it step, the row has arrived when it is read.
     """
     start = table.ctypes.data + 8 * k * table.shape[1]
     last = start + 8 * table.shape[1] - 1
@@ -90,8 +90,8 @@ def _write_info(inf, out, time, torque, diverged):
 
     Everything is read before anything is written: ``inf`` and ``out`` lie in different arrays,
     which LLVM cannot prove apart, so value by value (read, write, read, ...) each read must wait
-    for the write before it; read first, the copy compiles to fewer instructions (with the same
-    change in :func:`fjm_gym.step_kernel.plant_period`: 12.5 fewer per copy-step, callgrind).
+    for the write before it; read first, the copy compiles to fewer instructions (as in
+    :func:`fjm_gym.step_kernel.plant_period`).
     """
     x0, x1, x2, x3 = out.x[0], out.x[1], out.x[2], out.x[3]
     r = out.ref
@@ -623,7 +623,7 @@ class FJMVectorEnv(NativeVectorEnv):
         infos.update(masks)
         if reset is not None:
             params = np.empty(self.num_envs, dtype=object)  # None everywhere (faster than np.full)
-            copies = reset.nonzero()[0]  # (np.flatnonzero's Python wrapper costs 0.8 µs more per step)
+            copies = reset.nonzero()[0]  # (np.flatnonzero's Python wrapper costs more per step)
             if self._random_params and self._configurators is None:
                 for i in copies:
                     params[i] = self._copy_params(int(i))

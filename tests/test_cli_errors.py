@@ -152,7 +152,8 @@ BAD_VALUES = [
     ("fjm-sweep", ["--measure", "eyes"], "argument --measure: invalid choice: 'eyes'"),
     ("fjm-sweep", ["--load-mass", "heavy"], "--load-mass must be a comma-separated list of numbers"),
     ("fjm-sweep", ["--torque-lag", "-1"], "--torque-lag values >= 0"),
-    ("fjm-sweep", ["--controllers", "pid"], "--controllers must be a comma-separated list of ('rbcfc', 'cbc', 'afcfc'), got 'pid'"),
+    ("fjm-sweep", ["--controllers", "pid"],
+     "--controllers must be a comma-separated list of ('rbcfc', 'cbc', 'afcfc', 'ladrc'), got 'pid'"),
     ("fjm-sweep", ["--controller-kwargs", "[1]"], "--controller-kwargs must be a JSON object"),
     # fjm-reproduce
     ("fjm-reproduce", ["--duration", "-1"], "argument --duration: must be a number in (0, 1000]"),
