@@ -410,9 +410,10 @@ def test_one_controller_on_two_envs():
     (["--duration", "1e9"], "argument --duration: must be a number in (0, 1000]"),
     (["--max-episodes", "0"], "argument --max-episodes: must be an integer >= 1"),
     (["--load-mass", ",".join(map(str, range(1, 101))), "--stiffness", ",".join(map(str, range(1, 101))),
-      "--seeds", "100"], "this sweep has 10000 points × 3 controllers × 100 seeds = 3000000 episodes, more than "
-                         "--max-episodes 10000; pass --yes"),  # started a 4.7 GB grid without a word
-    (["--sample", "20", "--max-episodes", "10"], "20 points × 3 controllers × 1 seeds = 60 episodes"),
+      "--seeds", "100", "--controllers", "rbcfc,cbc,afcfc"],
+     "this sweep has 10000 points × 3 controllers × 100 seeds = 3000000 episodes, more than "
+     "--max-episodes 10000; pass --yes"),  # started a 4.7 GB grid without a word
+    (["--sample", "20", "--max-episodes", "10"], "20 points × 4 controllers × 1 seeds = 80 episodes"),  # all four
 ])
 def test_bad_sweep_arguments(argv, message, tmp_path, capsys):
     from fjm_agents.sweep import main
