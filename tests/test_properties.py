@@ -22,12 +22,13 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import fjm_gym  # noqa: F401
 from fjm_agents import POLICIES
 from fjm_agents.policy import ControllerDivergedError
+from fjm_agents.registry import spec_of
 from fjm_gym.env import FJMEnv
 from fjm_agents.residual_env import FJMResidualEnv
 from fjm_gym.scenarios import SCENARIOS
@@ -289,12 +290,25 @@ def test_invalid_residual_start_time_is_named(start_time):
 
 # -- controllers ----------------------------------------------------------------------------------
 
-gains = st.fixed_dictionaries({}, optional={k: st.floats(1.0, 30.0) for k in ("k1", "k2", "k3", "k4")})
+def _numeric_gains(name: str) -> dict[str, tuple[float, float]]:
+    """A controller's tunable numeric gains and their ranges (its fjm-tune search space)."""
+    return {k: v for k, v in spec_of(name).search_space.items() if isinstance(v, tuple)}
+
+
+def _gains(name: str):
+    # within the first decade of each range above its low end: where the paper's gains sit
+    return st.fixed_dictionaries({}, optional={k: st.floats(lo, min(hi, 30.0 * lo))
+                                               for k, (lo, hi) in _numeric_gains(name).items()})
+
+
+controller_and_gains = st.sampled_from(sorted(POLICIES)).flatmap(lambda name: st.tuples(st.just(name), _gains(name)))
 BAD_GAIN = st.one_of(not_a_number, non_finite, negative, st.just(0.0))
 
 
-@given(name=st.sampled_from(sorted(POLICIES)), gains=gains, steps=st.integers(1, 20), seed=st.integers(0, 100))
-def test_valid_controllers_act_finite_or_say_why(name, gains, steps, seed):
+@given(named=controller_and_gains, steps=st.integers(1, 20), seed=st.integers(0, 100))
+def test_valid_controllers_act_finite_or_say_why(named, steps, seed):
+    name, gains = named
+    assume(gains.get("omega_o", math.inf) > gains.get("omega_c", 0.0))  # the LADRC's observer must be the faster
     env = gym.make("FJM-v0")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # large k4 is beyond the sampling limit: tested in test_sampling
@@ -313,11 +327,15 @@ def test_valid_controllers_act_finite_or_say_why(name, gains, steps, seed):
             return
 
 
-@given(name=st.sampled_from(sorted(POLICIES)), gain=st.sampled_from(["k1", "k2", "k3", "k4", "dt", "u_max"]),
-       value=BAD_GAIN)
-def test_invalid_controller_argument_is_named(name, gain, value):
-    if value is None and gain in ("dt", "u_max"):
-        value = "1e-4"  # None is valid there: the env's
+named_gain = st.sampled_from(sorted(POLICIES)).flatmap(
+    lambda name: st.tuples(st.just(name), st.sampled_from([*_numeric_gains(name), "dt", "u_max"])))
+
+
+@given(named=named_gain, value=BAD_GAIN)
+def test_invalid_controller_argument_is_named(named, value):
+    name, gain = named
+    if value is None and gain in ("dt", "u_max", "omega_o"):
+        value = "1e-4"  # None is valid there: the env's, the LADRC's default
     with pytest.raises(ERRORS) as err:
         POLICIES[name](gym.make("FJM-v0"), **{gain: value})
     assert gain in str(err.value)

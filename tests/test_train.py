@@ -94,7 +94,7 @@ def test_every_argument_has_a_checked_type():
     (["--seed", "1.5"], "--seed", "integer"),
     (["--algo", "dqn"], "--algo", "sac, td3, ppo"),
     (["--scenario", "moon"], "--scenario", "paper, paper-noise"),
-    (["--base", "pid"], "--base", "rbcfc, cbc, afcfc, none"),
+    (["--base", "pid"], "--base", "rbcfc, cbc, afcfc, ladrc, none"),
     (["--residual", "gain"], "--residual", "alpha1, torque"),
     (["--start", "middle"], "--start", "snapshot, zero"),
     (["--device", "tpu"], "--device", "cpu, cuda"),
