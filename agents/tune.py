@@ -487,6 +487,11 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
     def objective(trial) -> float:
         gains = {k: (trial.suggest_categorical(k, spec) if isinstance(spec, list)
                      else trial.suggest_float(k, spec[0], spec[1], log=True)) for k, spec in space.items()}
+        try:  # gains the controller refuses together (the LADRC's omega_o below its omega_c): no trial
+            POLICIES[controller](sampling_check="ignore", **gains)
+        except ValueError as exc:
+            trial.set_user_attr("refused", str(exc))
+            raise optuna.TrialPruned(str(exc)) from None
         ev = evaluate_gains(controller, gains, tuning_set, reference, budget, peak_ratio, allow_worse, workers)
         values = [ev.constraints[k] for k in sorted(ev.constraints)]
         trial.set_user_attr("constraint_values", values)
