@@ -66,15 +66,21 @@ class ModelMismatchWarning(UserWarning):
     tolerate, so the episode is expected to diverge."""
 
 
-def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold matrices of the nominal plant (1) linearised at the origin, no disturbance."""
+def _plant_a(p: Any) -> np.ndarray:
+    """The plant (1) linearised at the origin, no disturbance, with the held torque as a fifth
+    state: ``[A B; 0 0]`` (5×5)."""
     mgl = p.M * p.g * p.L
     a = np.zeros((5, 5))
     a[0, 1] = 1.0
     a[1, 0], a[1, 2] = -(p.K + mgl) / p.I, p.K / p.I
     a[2, 3] = 1.0
     a[3, 0], a[3, 2], a[3, 4] = p.K / p.J, -p.K / p.J, 1.0 / p.J
-    e = expm(a * dt)
+    return a
+
+
+def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold matrices of the nominal plant (1) linearised at the origin, no disturbance."""
+    e = expm(_plant_a(p) * dt)
     return e[:4, :4], e[:4, 4]
 
 
@@ -202,15 +208,9 @@ def check_sampling(policy: Any, mode: str, stacklevel: int = 3) -> None:
 
 def _plant_zoh_series(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_plant_zoh` by a Taylor series with scaling and squaring in NumPy (the same matrices
-    to ~1e-14): scipy's ``expm`` of a 5×5 goes through OpenBLAS, whose threads, on a busy machine,
-    made it take 12 ms instead of 8 µs, too slow for a check made at every reset."""
-    mgl = p.M * p.g * p.L
-    a = np.zeros((5, 5))
-    a[0, 1] = 1.0
-    a[1, 0], a[1, 2] = -(p.K + mgl) / p.I, p.K / p.I
-    a[2, 3] = 1.0
-    a[3, 0], a[3, 2], a[3, 4] = p.K / p.J, -p.K / p.J, 1.0 / p.J
-    a *= dt
+    to ~1e-14): scipy's ``expm`` of a 5×5 goes through OpenBLAS, whose threads on a busy machine
+    make it far too slow for a check made at every reset."""
+    a = _plant_a(p) * dt
     squarings = max(0, math.ceil(math.log2(max(np.abs(a).sum(axis=1).max(), 1e-300) / 0.25)))
     a /= 2.0 ** squarings
     term, e = np.eye(5), np.eye(5)
