@@ -24,24 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FEATURES", "CONTROLLERS", "Task", "tasks", "compile_tasks", "main"]
+from fjm_agents.registry import controller_names
+
+__all__ = ["FEATURES", "Task", "tasks", "compile_tasks", "main"]
 
 #: What can be compiled ahead: FJM-v0 (and its vector env), the controllers (predict, simulate,
 #: run_batch), FJMResidual-v0 on each controller (and its vector env), the vector envs on all cores.
 FEATURES = ("fjm", "controllers", "residual", "parallel")
-
-
-def __getattr__(name: str):
-    """``CONTROLLERS``: the controllers whose kernels can be compiled, every registered one."""
-    if name == "CONTROLLERS":
-        return _controllers()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def _controllers() -> tuple[str, ...]:
-    from fjm_agents.registry import controller_names
-
-    return controller_names()
 
 
 @dataclass(frozen=True)
@@ -106,9 +95,9 @@ def _residual(kind: str, vector: bool, parallel: bool = False) -> Callable[[], N
 
 def tasks(features: Sequence[str] = FEATURES, controllers: Sequence[str] | None = None) -> list[Task]:
     """The tiny runs that compile ``features`` (a subset of :data:`FEATURES`) for ``controllers``
-    (a subset of :data:`CONTROLLERS`; None: all), in the order a first use would compile them."""
-    controllers = _controllers() if controllers is None else controllers
-    for name, values, allowed in (("features", features, FEATURES), ("controllers", controllers, _controllers())):
+    (registered names, :func:`fjm_agents.registry.controller_names`; None: all), in the order a first use would compile them."""
+    controllers = controller_names() if controllers is None else controllers
+    for name, values, allowed in (("features", features, FEATURES), ("controllers", controllers, controller_names())):
         unknown = [v for v in values if v not in allowed]
         if unknown:
             raise ValueError(f"{name} must be among {list(allowed)}, got {unknown}")
@@ -152,8 +141,8 @@ def _parser() -> argparse.ArgumentParser:
                                      epilog="\n".join(__doc__.splitlines()[2:]))
     parser.add_argument("--features", nargs="+", choices=FEATURES, default=list(FEATURES), metavar="FEATURE",
                         help=f"what to compile, among {', '.join(FEATURES)} (default: all)")
-    parser.add_argument("--controllers", nargs="+", choices=_controllers(), default=list(_controllers()),
-                        metavar="NAME", help=f"for which controllers, among {', '.join(_controllers())} (default: all)")
+    parser.add_argument("--controllers", nargs="+", choices=controller_names(), default=list(controller_names()),
+                        metavar="NAME", help=f"for which controllers, among {', '.join(controller_names())} (default: all)")
     parser.add_argument("--list", action="store_true", help="print the tasks and exit")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser

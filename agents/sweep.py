@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from fjm_agents._cli import integer, number, output_folder, require_extras
+from fjm_agents.registry import controller_names
 from fjm_gym._extras import MissingExtraError, require
 
 __all__ = ["PARAMETERS", "parse_values", "sweep_points", "build_episodes", "check_controllers", "run_sweep", "write_csv",
@@ -91,18 +92,6 @@ MAX_EPISODES = 10_000
 MAX_DURATION = 1000.0
 BASE_SCENARIOS = ("paper", "paper-noise", "saturation", "hardware")  # those without per-reset randomisation
 
-
-def __getattr__(name: str):
-    """``CONTROLLERS``: the controllers a sweep can run, every registered one (:mod:`fjm_agents.registry`)."""
-    if name == "CONTROLLERS":
-        return _controllers()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def _controllers() -> tuple[str, ...]:
-    from fjm_agents.registry import controller_names
-
-    return controller_names()
 
 
 def _check_type(name: str, value: Any, types: type | tuple[type, ...], what: str) -> None:
@@ -232,7 +221,7 @@ def build_episodes(points: Sequence[dict[str, float]], controllers: Sequence[str
     """One :class:`fjm_agents.batch.Episode` per point × controller × seed.
 
     :param points: from :func:`sweep_points`.
-    :param controllers: names among :data:`CONTROLLERS`.
+    :param controllers: registered controllers' names (:func:`fjm_agents.registry.controller_names`).
     :param seeds: reset seeds.
     :param scenario: the FJM-v0 scenario swept around (:data:`BASE_SCENARIOS`).
     :param swept: the parameters that are swept; the others keep the scenario's value (its noise,
@@ -265,8 +254,8 @@ def build_episodes(points: Sequence[dict[str, float]], controllers: Sequence[str
     if controller_kwargs is not None and not isinstance(controller_kwargs, Mapping):
         raise TypeError(f"controller_kwargs must be a dict of controller options, got {type(controller_kwargs).__name__}")
     for c in controllers:
-        if c not in _controllers():
-            raise ValueError(f"controllers must be among {_controllers()}, got {c!r}")
+        if c not in controller_names():
+            raise ValueError(f"controllers must be among {controller_names()}, got {c!r}")
     base = make_config(scenario)
     dist = base.disturbance
     dist = dict(DISTURBANCE_PRESETS[dist]) if isinstance(dist, str) else dict(dist)
@@ -492,8 +481,8 @@ def _parser() -> argparse.ArgumentParser:
                             help=f"values of {name.replace('_', ' ')}: a list 'a,b,…' or a range 'lo:hi' "
                                  f"(with --sample); default: the scenario's (paper: {default:g})"
                                  + (f"; {_OFF[name]:g}: none" if name in _OFF else ""))
-    parser.add_argument("--controllers", default=",".join(_controllers()),
-                        help=f"comma-separated, among {', '.join(_controllers())} (default: all)")
+    parser.add_argument("--controllers", default=",".join(controller_names()),
+                        help=f"comma-separated, among {', '.join(controller_names())} (default: all)")
     parser.add_argument("--seeds", type=integer(1), default=1, help="seeds 0 … N−1 per point and controller (default 1)")
     parser.add_argument("--sample", type=integer(0), default=0, help="N random points instead of the grid")
     parser.add_argument("--sample-seed", type=integer(0), default=0, help="seed of the random points (>= 0)")
@@ -531,8 +520,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         values = {n: parse_values(getattr(args, n), PARAMETERS[n][0])
                   for n in PARAMETERS if getattr(args, n) is not None}
         controllers = [c.strip() for c in args.controllers.split(",")]
-        if not all(c in _controllers() for c in controllers):
-            raise ValueError(f"--controllers must be a comma-separated list of {_controllers()}, "
+        if not all(c in controller_names() for c in controllers):
+            raise ValueError(f"--controllers must be a comma-separated list of {controller_names()}, "
                              f"got {args.controllers!r}")
         n_points = args.sample or math.prod(len(v) for v in values.values() if isinstance(v, list))
         n_episodes = n_points * len(controllers) * args.seeds

@@ -89,7 +89,8 @@ def test_one_module_and_one_registration_make_every_tool_know_it():
     spec = spec_of("ladrc")
     assert spec.policy is LADRC and POLICIES["ladrc"] is LADRC and isinstance(make_policy("ladrc"), LADRC)
     assert "ladrc" in controller_names() and "ladrc" not in controller_names(paper=True)
-    assert "ladrc" in residual_env.BASES and "ladrc" in sweep.CONTROLLERS and "ladrc" in compile_command.CONTROLLERS
+    assert "ladrc" in residual_env.BASES and "ladrc" in sweep._parser().get_default("controllers").split(",")
+    assert "FJMResidual-v0 on ladrc" in [t.name for t in compile_command.tasks(["residual"])]
     assert tune.SEARCH_SPACES["ladrc"] == {"omega_c": (2.0, 200.0), "omega_o": (10.0, 5000.0)}
     residual = gym.make("fjm_gym:FJMResidual-v0", base="ladrc", residual="torque")
     obs, _ = residual.reset(seed=0)
