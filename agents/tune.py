@@ -658,12 +658,15 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     best = best_feasible(study)
     print(f"{len(study.trials)} trials in study {study.study_name!r}; this run: {wall:.0f} s")
-    print(f"paper gains: mean RMS e1 {reference.objective:.4g} rad, RMS torque {reference.rms_torque:.3g} N·m")
+    from fjm_agents.registry import spec_of
+
+    own = "paper" if spec_of(args.controller).paper else "default"  # the controller's own gains: the reference
+    print(f"{own} gains: mean RMS e1 {reference.objective:.4g} rad, RMS torque {reference.rms_torque:.3g} N·m")
     if best is None:
         print("no feasible trial: no preset written")
         return 1
     print(f"best feasible trial #{best.number}: mean RMS e1 {best.value:.4g} rad "
-          f"({best.value / reference.objective:.3f}x the paper gains), RMS torque {best.user_attrs['rms_torque']:.3g} N·m, "
+          f"({best.value / reference.objective:.3f}x the {own} gains), RMS torque {best.user_attrs['rms_torque']:.3g} N·m, "
           f"robustness {best.user_attrs['robustness']}")
     print("gains: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in best.params.items()))
     if args.no_preset:
