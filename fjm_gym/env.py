@@ -501,6 +501,58 @@ class FJMEnv(gym.Env):
         """A copy of the true state ``[q, q̇, θ, θ̇]``."""
         return self._h["x"][0].copy()
 
+    def set_state(self, x: Any, t: float | None = None) -> np.ndarray:
+        """Set the true state mid-episode (as Gymnasium's MuJoCo envs' ``set_state(qpos, qvel)``)
+        and return the observation the next :meth:`step` acts from.
+
+        The next ``step`` then continues from ``x`` at time ``t`` exactly as from an episode that
+        reached ``x`` at ``t`` by stepping: same true states, rewards, ``info`` and, without
+        measurement noise, observations, bit for bit. Nothing else changes: the episode's
+        parameters, disturbance and reference, the actuator's state (a torque lag or slew limit
+        remembers its torque, which ``x`` does not hold) and the RNG. The observation is measured
+        as a step measures it: with noise it takes the next row of the env's noise stream, as the
+        next step's observation would (drawing a new block of rows from the RNG only when the
+        current one is used up, as ``step`` does), so the steps after it take the rows after that
+        one; an episode that stepped to ``x`` is at another place in its stream.
+
+        Through ``gym.make``'s wrappers call ``env.unwrapped.set_state(...)``; the
+        ``TimeLimit`` wrapper still counts the steps since the reset, whatever ``t`` is.
+
+        :param x: the true state ``[q, q̇, θ, θ̇]`` (rad, rad/s): four finite numbers with
+            ``|x_i| <= state_bound[i]`` (the states an episode can be in).
+        :param t: None: keep the current time; else the time (s) since this episode's reset to
+            continue from, a whole number ``k`` of control periods, ``t = k·dt`` with
+            ``0 <= k <= 2**53`` (within 1e-6 of a period; the env's time is then exactly
+            ``k·dt``). The env itself has no horizon (the reference and the disturbance are
+            defined for every ``t >= 0``; ``gym.make``'s time limit is its wrapper's).
+        :returns: the observation at ``x`` and ``t`` (a new array), as ``reset`` returns it.
+        :raises TypeError: if ``x`` or ``t`` is not real numbers (a bool, a string).
+        :raises ValueError: if ``x`` is not four finite numbers within ``state_bound``, or ``t`` is
+            negative, not finite, not a whole number of periods or beyond ``2**53`` of them.
+        """
+        x = FJMConfig._vector("x", x, nonneg=False, broadcast=False)
+        if np.any(np.abs(x) > self._bound):
+            raise ValueError(f"x must lie within state_bound (|x_i| <= {self._bound.tolist()}), got {x.tolist()}")
+        k = self._k
+        if t is not None:
+            if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)):
+                raise TypeError(f"t must be None (keep the time) or a time in s, a real number, got {t!r}")
+            try:
+                periods = float(t) / self.dt
+            except OverflowError:  # an int beyond float64
+                periods = math.inf
+            if not 0 <= periods <= 2.0**53 or abs(periods - round(periods)) > 1e-6:  # (also NaN)
+                raise ValueError(f"t must be None (keep the time) or a whole number k of control periods k·dt "
+                                 f"(dt = {self.dt:g} s) with 0 <= k <= 2**53, got {t!r} ({periods:.9g} periods)")
+            k = int(round(periods))
+        self._h["x"] = x
+        self._k = k
+        if self._noisy and self._h[0]["noise_i"] >= _NOISE_BLOCK:
+            self._new_noise_block()
+        obs = np.empty(self._obs_size)
+        packed_observe(self._h, self._buf, k, obs)
+        return obs
+
     # -- rendering -----------------------------------------------------------------------------
     def render(self):
         return self.render_state(self._h["x"][0], self._k)
