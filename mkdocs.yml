@@ -31,6 +31,7 @@ not_in_nav: |
   /benchmark/*.md
   /sweep/*.md
   /hardware/**/*.md
+  /core/*.md
 
 validation:
   nav:
