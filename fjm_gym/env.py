@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -15,16 +15,18 @@ from fjm_gym.actuator import new_actuator
 from fjm_gym.disturbances import compile_disturbance, draw_random_disturbance, is_random_disturbance
 from fjm_gym.dynamics import w2_inertia
 from fjm_gym.params import FJMParams
+from fjm_gym.records import RESET_DRAW
 from fjm_gym.references import compile_reference, draw_random_reference, is_random_reference, reference_bound
 from fjm_gym.scenarios import FJMConfig, make_config
 from fjm_gym.sensors import new_sensor, observation_size
 from fjm_gym.references import evaluate_reference
 from fjm_gym.step_kernel import (
     NOISE_BLOCK, STEP_BAD_ACTION, STEP_DIVERGED, STEP_NEED_NOISE, episode_buffer_size, new_episode, packed_observe,
-    packed_step,
+    packed_reset, packed_step,
 )
 
-__all__ = ["FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array", "check_seed"]
+__all__ = ["EpisodeDraw", "EpisodeTables", "FJMEnv", "REFERENCE_BOUND", "action_to_float", "actions_to_array",
+           "check_seed"]
 
 #: Observation bounds of ``y_d, ẏ_d, ÿ_d, y_d⁽³⁾, y_d⁽⁴⁾``; a reference exceeding them is refused.
 REFERENCE_BOUND = np.array([1e2, 1e3, 1e4, 1e5, 1e6])
@@ -113,6 +115,120 @@ def actions_to_array(actions: Any, num_envs: int) -> np.ndarray:
             raise ValueError(f"actions must have shape ({num_envs}, 1) or ({num_envs},), got {a.shape}")
         a = a.reshape(num_envs)
     return np.ascontiguousarray(a)
+
+
+class EpisodeTables(NamedTuple):
+    """One episode's disturbance and reference: the specs (a random family's drawn member) and
+    their compiled tables (:func:`fjm_gym.disturbances.compile_disturbance`,
+    :func:`fjm_gym.references.compile_reference`)."""
+
+    disturbance: Any
+    dist_terms: np.ndarray
+    dist_scale: float
+    reference: Any
+    ref_terms: np.ndarray
+
+
+class EpisodeDraw:
+    """How a reset of FJM-v0 draws its episode from the env's RNG: the one draw of
+    :meth:`FJMEnv.reset` and of every reset of :class:`fjm_gym.vector_env.FJMVectorEnv`.
+
+    The RNG's stream, in this order: the uniform numbers of the load-mass ratio and of the five
+    parameter factors (``n_before`` of them, as the configuration randomises), the random
+    disturbance and reference families (drawn as specs in Python and compiled into tables), the
+    four uniform numbers of ``x(0)``, then the first block of measurement noise when noise is on
+    (:meth:`draw_noise`, after the initial state was checked). :meth:`draw` makes the Python part;
+    the compiled :func:`fjm_gym.step_kernel.draw_episode` turns the uniform numbers into the
+    parameters and ``x(0)`` with the record :attr:`record`. A change of the draw (a new randomised
+    field) is made there, in these two and the record, for both envs at once.
+
+    :param config: the env's configuration.
+    """
+
+    def __init__(self, config: FJMConfig) -> None:
+        self.config = config
+        random_mass = config.load_mass_ratio is not None
+        spread = float(config.param_spread)
+        #: uniform numbers drawn before the disturbance and reference, and those of one reset
+        self.n_before = int(random_mass) + (5 if spread > 0 else 0)
+        self.n_draws = self.n_before + 4
+        self.random_params = random_mass or spread > 0
+        self.random_disturbance = is_random_disturbance(config.disturbance)
+        self.random_reference = is_random_reference(config.reference)
+        #: a table is drawn by Python code at each reset (else the numbers of consecutive resets
+        #: are consecutive in the stream, and the vector env draws them ahead)
+        self.random_tables = self.random_disturbance or self.random_reference
+        #: the draw's constants (:data:`fjm_gym.records.RESET_DRAW`, an array of one record)
+        self.record = np.zeros(1, RESET_DRAW)
+        r = self.record
+        r["n_before"], r["n_draws"], r["random_mass"] = self.n_before, self.n_draws, random_mass
+        if random_mass:
+            r["ratio_lo"], r["ratio_hi"] = config.load_mass_ratio
+        r["param_spread"] = spread
+        r["w2_in_is_j"] = config.d2_reading == "physical"
+        r["base_p"] = config.params.as_array()  # the true plant before the randomisation
+        #: the tables before any reset (a random family's member drawn with the seed 0)
+        self.first: EpisodeTables = self._tables(None, None)
+
+    def _tables(self, rng: np.random.Generator | None, first: EpisodeTables | None) -> EpisodeTables:
+        """The episode's tables: the random families drawn from ``rng`` (None: each from a new
+        RNG of seed 0), the others those of ``first`` (None: compiled from the configuration)."""
+        cfg = self.config
+        if first is None or self.random_disturbance:
+            dist = cfg.disturbance
+            if self.random_disturbance:
+                dist = draw_random_disturbance(dist, rng if rng is not None else np.random.default_rng(0))
+            dist_terms, dist_scale = compile_disturbance(dist)
+        else:
+            dist, dist_terms, dist_scale = first.disturbance, first.dist_terms, first.dist_scale
+        if first is None or self.random_reference:
+            ref = cfg.reference
+            if self.random_reference:
+                ref = draw_random_reference(ref, rng if rng is not None else np.random.default_rng(0))
+            ref_terms = compile_reference(ref)
+            bound = reference_bound(ref_terms)
+            if np.any(bound > REFERENCE_BOUND):
+                raise ValueError(
+                    f"reference {ref!r} has derivative bounds {bound.tolist()}, beyond the observation bounds "
+                    f"{REFERENCE_BOUND.tolist()}; use smaller amplitudes or frequencies"
+                )
+        else:
+            ref, ref_terms = first.reference, first.ref_terms
+        return EpisodeTables(dist, dist_terms, dist_scale, ref, ref_terms)
+
+    def draw(self, rng: np.random.Generator, numbers: np.ndarray) -> EpisodeTables | None:
+        """Draw the part of a reset made in Python from ``rng``: the reset's uniform numbers into
+        ``numbers`` (float64, length :attr:`n_draws`; what :func:`fjm_gym.step_kernel.draw_episode`
+        reads) and, when the disturbance or reference is random, this episode's tables (else None:
+        those of :attr:`first`).
+
+        :param rng: the env's (or the copy's) RNG, advanced.
+        :param numbers: a contiguous float64 array of :attr:`n_draws` entries, overwritten.
+        """
+        if not self.random_tables:
+            rng.random(out=numbers)
+            return None
+        n = self.n_before
+        if n:
+            rng.random(out=numbers[:n])
+        tables = self._tables(rng, self.first)
+        rng.random(out=numbers[n:])
+        return tables
+
+    def draw_ahead(self, rng: np.random.Generator, out: np.ndarray) -> None:
+        """The uniform numbers of as many consecutive resets as fill ``out`` (contiguous float64),
+        in one call: what :meth:`draw` draws reset after reset when the disturbance and reference
+        are not random (then a reset draws nothing else and the numbers of one follow those of
+        the last in the stream). The vector env draws them so when noise is off too."""
+        if self.random_tables:
+            raise ValueError("a random disturbance or reference is drawn between a reset's numbers; use draw()")
+        rng.random(out=out)
+
+    @staticmethod
+    def draw_noise(rng: np.random.Generator, out: np.ndarray) -> None:
+        """The next block of measurement noise from ``rng``: standard-normal numbers filling
+        ``out`` (contiguous float64, ``NOISE_BLOCK`` rows of four) row by row."""
+        rng.standard_normal(out=out)
 
 
 class FJMEnv(gym.Env):
@@ -308,6 +424,12 @@ class FJMEnv(gym.Env):
         self._x0 = np.array(cfg.x0, dtype=np.float64)
         self._x0_spread = np.array(cfg.x0_spread, dtype=np.float64)
         self._h["x"] = cfg.x0
+        # How a reset draws the episode (EpisodeDraw: shared with the vector env), its record in
+        # the header, and the reset's uniform numbers drawn from the RNG for the compiled reset.
+        self._draw = EpisodeDraw(cfg)
+        self._h["draw"] = self._draw.record
+        self._h["x0"], self._h["x0_spread"] = self._x0, self._x0_spread
+        self._drawn = np.zeros(self._draw.n_draws)
         self._k = 0
         self._action = np.zeros(1)  # holds a validated action that is not a float32/float64 (1,) array
         self._renderer = None
@@ -315,51 +437,31 @@ class FJMEnv(gym.Env):
 
     # -- episode set-up -----------------------------------------------------------------------
     def _configure_episode(self, rng: np.random.Generator | None) -> None:
-        """Draw this episode's true parameters, disturbance and reference (``rng`` None: none).
+        """Draw the part of this episode made in Python (:meth:`EpisodeDraw.draw`): the reset's
+        uniform numbers into ``_drawn``, from which :func:`fjm_gym.step_kernel.packed_reset` draws
+        the parameters and ``x(0)``, and a random disturbance or reference into the buffer.
+        ``rng`` None (from ``__init__``): the plant before the randomisation and the tables before
+        any reset.
 
-        What is not randomised is compiled once (``rng`` None, from ``__init__``) and reused: a
-        reset then costs little, which matters when random actions end episodes every few
-        hundred steps.
+        What is not randomised is compiled once and reused: a reset then costs little, which
+        matters when random actions end episodes every few hundred steps.
         """
-        cfg = self.config
-        if rng is None or cfg.load_mass_ratio is not None or cfg.param_spread > 0:
-            params = cfg.params
-            if rng is not None and cfg.load_mass_ratio is not None:
-                ratio = rng.uniform(*cfg.load_mass_ratio)
-                params = params.replace(M=params.M * ratio, I=params.I * ratio)
-            if rng is not None and cfg.param_spread > 0:
-                f = rng.uniform(1 - cfg.param_spread, 1 + cfg.param_spread, size=5)
-                params = params.replace(M=params.M * f[0], L=params.L * f[1], K=params.K * f[2], I=params.I * f[3],
-                                        J=params.J * f[4])
-            self.true_params = params
-            self._p = params.as_array()
+        if rng is None:
+            cfg = self.config
+            self.true_params = cfg.params
+            self._p = cfg.params.as_array()
             self._w2_in = w2_inertia(cfg.d2_reading, self._p)
             self._h["plant"]["p"] = self._p
             self._h["plant"]["w2_in"] = self._w2_in
-
-        dist = cfg.disturbance
-        random_dist, random_ref = is_random_disturbance(dist), is_random_reference(cfg.reference)
-        if rng is None or random_dist:
-            if random_dist:
-                dist = draw_random_disturbance(dist, rng if rng is not None else np.random.default_rng(0))
-            self.disturbance_spec = dist
-            self._dist_terms, self._dist_scale = compile_disturbance(dist)
-            self._h["plant"]["dist_scale"] = self._dist_scale
-
-        ref = cfg.reference
-        if rng is None or random_ref:
-            if random_ref:
-                ref = draw_random_reference(ref, rng if rng is not None else np.random.default_rng(0))
-            self.reference_spec = ref
-            self._ref_terms = compile_reference(ref)
-            bound = reference_bound(self._ref_terms)
-            if np.any(bound > REFERENCE_BOUND):
-                raise ValueError(
-                    f"reference {ref!r} has derivative bounds {bound.tolist()}, beyond the observation bounds "
-                    f"{REFERENCE_BOUND.tolist()}; use smaller amplitudes or frequencies"
-                )
-        if rng is None or random_dist or random_ref:
-            self._pack_tables()
+            tables = self._draw.first
+        else:
+            tables = self._draw.draw(rng, self._drawn)
+            if tables is None:
+                return
+        self.disturbance_spec, self.reference_spec = tables.disturbance, tables.reference
+        self._dist_terms, self._dist_scale, self._ref_terms = tables.dist_terms, tables.dist_scale, tables.ref_terms
+        self._h["plant"]["dist_scale"] = self._dist_scale
+        self._pack_tables()
 
     def _pack_tables(self) -> None:
         """Store the disturbance and reference tables in the buffer (reallocated if their sizes
@@ -386,25 +488,31 @@ class FJMEnv(gym.Env):
         unknown = set(options) - {"x0", "x0_spread"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: ['x0', 'x0_spread']")
-        rng = self.np_random
-        self._configure_episode(rng)
-        x0 = self._x0
-        if "x0" in options:
-            x0 = FJMConfig._vector("options['x0']", options["x0"], nonneg=False, broadcast=False)
-        spread = self._x0_spread
-        if "x0_spread" in options:
-            spread = FJMConfig._vector("options['x0_spread']", options["x0_spread"], nonneg=True)
-        x0 = x0 + rng.uniform(-1.0, 1.0, size=4) * spread
-        if np.any(np.abs(x0) >= self._bound):
-            raise ValueError(f"initial state {x0.tolist()} lies outside state_bound {self._bound.tolist()}")
-        self._h["x"] = x0
-        self._h["act"] = self._actuator_at_rest
+        self._configure_episode(self.np_random)
+        h = self._h
+        if options:
+            x0, spread = self._x0, self._x0_spread
+            if "x0" in options:
+                x0 = FJMConfig._vector("options['x0']", options["x0"], nonneg=False, broadcast=False)
+            if "x0_spread" in options:
+                spread = FJMConfig._vector("options['x0_spread']", options["x0_spread"], nonneg=True)
+            h["x0"], h["x0_spread"] = x0, spread
+        obs = np.empty(self._obs_size)
+        inside = packed_reset(h, self._buf, self._drawn, obs)
+        if options:  # they hold for this reset only
+            h["x0"], h["x0_spread"] = self._x0, self._x0_spread
+        if self._draw.random_params:
+            plant = h["plant"]
+            self._p = plant["p"][0].copy()
+            self._w2_in = float(plant["w2_in"][0])
+            self.true_params = FJMParams(*self._p.tolist())
+        if not inside:
+            raise ValueError(f"initial state {h['x'][0].tolist()} lies outside state_bound {self._bound.tolist()}")
         self._k = 0
         if self._noisy:
             self._new_noise_block()
-        obs = np.empty(self._obs_size)
-        packed_observe(self._h, self._buf, 0, obs)
-        out = self._h[0]["out"]
+            packed_observe(h, self._buf, 0, obs)
+        out = h[0]["out"]
         info = {
             "time": 0.0, "state": out["x"].copy(), "reference": out["ref"].copy(), "torque": 0.0,
             "d1": float(out["d1"]), "d2": float(out["d2"]), "diverged": False, "params": self.true_params,
@@ -415,7 +523,7 @@ class FJMEnv(gym.Env):
 
     # -- stepping ------------------------------------------------------------------------------
     def _new_noise_block(self) -> None:
-        self._buf[:4 * _NOISE_BLOCK] = self.np_random.standard_normal((_NOISE_BLOCK, 4)).ravel()  # row by row
+        self._draw.draw_noise(self.np_random, self._buf[:4 * _NOISE_BLOCK])  # row by row
         self._h["noise_i"] = 0
 
     def step(self, action):

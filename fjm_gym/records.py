@@ -11,6 +11,9 @@ positional arguments:
 * :data:`TRUE_VALUES` — what is true at the current state (the plant's output: state,
   reference, ``d1``, ``d2``, ``e1``, FJM-v0's reward), written by each step;
 * :data:`MEASUREMENT` — what a controller receives (the measured state, the exact reference);
+* :data:`RESET_DRAW` — how a reset draws the episode's randomisation (the load-mass ratio, the
+  parameters' spread, ``x(0)``'s), read by the one compiled draw
+  :func:`fjm_gym.step_kernel.draw_episode` of FJM-v0 and its vector env;
 * :data:`EPISODE` — FJM-v0's episode header: the records above nested in one, with the state and
   the indices the env advances (``h.plant.dt``, ``h.out.e1``, ``h.act.u``). The parts whose length
   varies (the noise block, the disturbance and reference tables, the time-terms row) stay in a
@@ -31,8 +34,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PLANT", "SENSOR", "ACTUATOR", "TRUE_VALUES", "MEASUREMENT", "EPISODE", "VECTOR_COPY", "VECTOR_CONSTANTS",
-           "VECTOR_INFO"]
+__all__ = ["PLANT", "SENSOR", "ACTUATOR", "TRUE_VALUES", "MEASUREMENT", "RESET_DRAW", "EPISODE", "VECTOR_COPY",
+           "VECTOR_CONSTANTS", "VECTOR_INFO"]
 
 _F8, _I8, _B = np.float64, np.int64, np.bool_
 
@@ -85,8 +88,22 @@ MEASUREMENT = np.dtype([
     ("ref", _F8, 5),  # the exact reference (rad, rad/sᵏ)
 ], align=True)
 
-#: FJMEnv's episode header: everything :func:`fjm_gym.step_kernel.packed_step` reads or
-#: advances that has a fixed size.
+#: How a reset draws an episode's randomisation from its uniform numbers
+#: (:func:`fjm_gym.step_kernel.draw_episode`, filled by :class:`fjm_gym.env.EpisodeDraw`): the same
+#: record in FJMEnv's header (``h.draw``) and in the vector env's constants (``g.draw``).
+RESET_DRAW = np.dtype([
+    ("n_before", _I8),  # uniform numbers drawn before the disturbance and reference (the ratio's, the factors')
+    ("n_draws", _I8),  # uniform numbers of one reset: n_before, then the four of x(0)
+    ("random_mass", _B),  # a load-mass ratio is drawn from [ratio_lo, ratio_hi] (M and I scaled by it)
+    ("ratio_lo", _F8),
+    ("ratio_hi", _F8),
+    ("param_spread", _F8),  # M, L, K, I, J scaled by factors drawn from [1 − spread, 1 + spread] (0: none)
+    ("w2_in_is_j", _B),  # d2 divides w2 by J (the physical reading), else by I
+    ("base_p", _F8, 6),  # the true plant before the randomisation, as PLANT's p
+], align=True)
+
+#: FJMEnv's episode header: everything :func:`fjm_gym.step_kernel.packed_step` and
+#: :func:`~fjm_gym.step_kernel.packed_reset` read or advance that has a fixed size.
 EPISODE = np.dtype([
     ("plant", PLANT),
     ("sensor", SENSOR),
@@ -97,6 +114,9 @@ EPISODE = np.dtype([
     ("noise_i", _I8),  # row of the noise block the next observation uses
     ("n_dist", _I8),  # rows of the disturbance table in the buffer
     ("n_ref", _I8),  # rows of the reference table in the buffer
+    ("draw", RESET_DRAW),  # how a reset draws the episode
+    ("x0", _F8, 4),  # x(0) of the next reset (rad, rad/s) ...
+    ("x0_spread", _F8, 4),  # ... and the half-width of its uniform spread
 ], align=True)
 
 # -- FJM-v0 vector env (fjm_gym.vector_env) --

@@ -21,18 +21,18 @@ import numpy as np
 
 from fjm_gym._jit import njit, njit_inline
 from fjm_gym._views import borrow
-from fjm_gym.actuator import actuate
+from fjm_gym.actuator import actuate, reset_actuator
 from fjm_gym.disturbances import disturbance_state_part
-from fjm_gym.dynamics import (P_I, lumped_disturbances, lumped_from_numerators, plant_step_from_terms,
+from fjm_gym.dynamics import (P_I, P_J, lumped_disturbances, lumped_from_numerators, plant_step_from_terms,
                               step_time_terms)
 from fjm_gym.records import EPISODE
 from fjm_gym.references import evaluate_reference
 from fjm_gym.sensors import measure_state, observation_of
 
 __all__ = ["observe", "reward", "is_diverged", "reads_true_state", "measure", "observation", "plant_period",
-           "true_disturbances", "disturbance_numerators", "divide_disturbance_numerators", "fjm_step", "new_episode",
-           "episode_buffer_size", "episode_tables", "packed_observe", "packed_step", "NOISE_BLOCK", "STEP_OK",
-           "STEP_DIVERGED", "STEP_NEED_NOISE", "STEP_BAD_ACTION"]
+           "true_disturbances", "disturbance_numerators", "divide_disturbance_numerators", "fjm_step", "draw_episode",
+           "new_episode", "episode_buffer_size", "episode_tables", "packed_observe", "packed_reset", "packed_step",
+           "NOISE_BLOCK", "STEP_OK", "STEP_DIVERGED", "STEP_NEED_NOISE", "STEP_BAD_ACTION"]
 
 
 @njit_inline
@@ -206,6 +206,49 @@ def fjm_step(plant, sensor, x, a, act, dist_terms, row, b1_0, b2_0, noise, i, ou
     return diverged, u, b1, b2
 
 
+@njit_inline
+def draw_episode(d, drawn, j, x0, x0_spread, plant, x):
+    """An episode's randomisation from its uniform numbers: the one draw of ``FJMEnv.reset`` and of
+    every reset of its vector env.
+
+    ``drawn[j:j + d.n_draws]`` are the reset's uniform numbers in [0, 1), in the RNG's stream order
+    (:meth:`fjm_gym.env.EpisodeDraw.draw`): the load-mass ratio, the five parameter factors of M, L,
+    K, I, J (those ``d`` draws), then the four of ``x(0)``. Each is turned into its value by NumPy's
+    formula (``Generator.uniform(lo, hi)`` is ``lo + (hi − lo)·u``), so the numbers are those of
+    ``rng.uniform`` bit for bit.
+
+    :param d: the draw's record (:data:`fjm_gym.records.RESET_DRAW`).
+    :param x0, x0_spread: ``x(0)`` before its spread and the spread's half-widths.
+    :param plant: the plant's record (:data:`fjm_gym.records.PLANT`): ``p`` and ``w2_in`` are written.
+    :param x: the state, written with ``x(0)``.
+    :returns: whether ``x(0)`` lies inside ``plant.bound``.
+    """
+    p = plant.p
+    base = d.base_p
+    for m in range(6):
+        p[m] = base[m]
+    if d.random_mass:
+        lo, hi = d.ratio_lo, d.ratio_hi
+        ratio = lo + (hi - lo) * drawn[j]
+        j += 1
+        p[0] = p[0] * ratio  # M and I scale together: a load of the same shape
+        p[P_I] = p[P_I] * ratio
+    s = d.param_spread
+    if s > 0.0:
+        lo, hi = 1.0 - s, 1.0 + s
+        p[0] = p[0] * (lo + (hi - lo) * drawn[j])  # M, L, K, I, J (g is not drawn)
+        for m in range(1, 5):
+            p[m + 1] = p[m + 1] * (lo + (hi - lo) * drawn[j + m])
+        j += 5
+    plant.w2_in = p[P_J] if d.w2_in_is_j else p[P_I]
+    bound = plant.bound
+    inside = True
+    for m in range(4):
+        x[m] = x0[m] + (-1.0 + 2.0 * drawn[j + m]) * x0_spread[m]
+        inside = inside and abs(x[m]) < bound[m]
+    return inside
+
+
 # -- the packed step used by FJMEnv.step ---------------------------------------------------------
 # A call of a compiled function costs about 40 ns per array argument, more than the RK4 step
 # itself, so FJMEnv keeps everything one episode needs in two arrays: the header, an
@@ -258,6 +301,30 @@ def packed_observe(header, buf, k, obs):
     observation(h.sensor, plant.bound, h.out, noise, i, h.meas, obs)
     if h.sensor.noisy:
         h.noise_i = i + 1
+
+
+@njit
+def packed_reset(header, buf, drawn, obs):
+    """The compiled part of ``FJMEnv.reset``: :func:`draw_episode` of the header's episode from the
+    reset's uniform numbers ``drawn`` (with the header's ``x0``, ``x0_spread``), the actuator at rest
+    and, without noise, the reset observation into ``obs`` (with noise the caller draws the noise
+    block first, then :func:`packed_observe`).
+
+    :param header: the episode header (:data:`fjm_gym.records.EPISODE`, length 1); ``buf`` the
+        float64 buffer beside it, holding this episode's tables.
+    :returns: whether ``x(0)`` lies inside the bounds (if not, nothing is observed).
+    """
+    h = header[0]
+    plant = h.plant
+    x = h.x
+    if not draw_episode(h.draw, drawn, 0, h.x0, h.x0_spread, plant, x):
+        return False
+    reset_actuator(h.act)  # the motor starts without torque
+    if not h.sensor.noisy:
+        noise, dist_terms, ref_terms, _ = episode_tables(h, buf)
+        observe(plant, 0.0, borrow(x), dist_terms, ref_terms, h.out)
+        observation(h.sensor, plant.bound, h.out, noise, 0, h.meas, obs)
+    return True
 
 
 @njit
