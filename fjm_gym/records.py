@@ -147,14 +147,9 @@ VECTOR_CONSTANTS = np.dtype([
     ("sensor", SENSOR),  # the measurement model
     ("n_shared", _I8),  # rows of the shared table of time-only terms (0: each copy computes its own)
     ("max_steps", _I8),  # truncation after this many steps; -1: none
-    ("draw_resets", _B),  # the kernel draws a reset's randomisation from the copy's drawn numbers ...
-    ("draws_per_reset", _I8),  # ... this many of them per reset
-    ("random_mass", _B),  # a load-mass ratio is drawn from [ratio_lo, ratio_hi] at each reset
-    ("ratio_lo", _F8),
-    ("ratio_hi", _F8),
-    ("param_spread", _F8),  # the plant parameters' relative uniform spread (0: none)
-    ("w2_in_is_j", _B),  # d2 divides w2 by J (the physical reading), else by I
-    ("base_p", _F8, 6),  # the true plant before the randomisation, as PLANT's p
+    ("draw_resets", _B),  # uniform numbers drawn ahead (a reset draws nothing else): a step counts copies short of ...
+    ("draws_per_reset", _I8),  # ... this many, one reset's (draw.n_draws)
+    ("draw", RESET_DRAW),  # how a reset draws a copy's episode
 ], align=True)
 
 #: The info of one copy after a step or reset of :class:`fjm_gym.vector_env.FJMVectorEnv`; the

@@ -20,30 +20,28 @@ from fjm_gym import EPISODE_STEPS
 from fjm_gym._jit import njit, njit_inline, njit_parallel
 from fjm_gym._views import borrow, borrow_block, borrow_row
 from fjm_gym.actuator import reset_actuator
-from fjm_gym.disturbances import disturbance_state_part, is_random_disturbance, state_dependent_rows
-from fjm_gym.dynamics import (
-    P_I, P_J, fill_time_terms, step_time_terms, time_terms_width,
-)
-from fjm_gym.env import FJMEnv, actions_to_array, check_seed
+from fjm_gym.disturbances import disturbance_state_part, state_dependent_rows
+from fjm_gym.dynamics import fill_time_terms, step_time_terms, time_terms_width
+from fjm_gym.env import EpisodeDraw, EpisodeTables, FJMEnv, actions_to_array, check_seed
 from fjm_gym.params import FJMParams
 from fjm_gym.records import VECTOR_CONSTANTS, VECTOR_COPY, VECTOR_INFO
-from fjm_gym.references import is_random_reference
 from fjm_gym.scenarios import FJMConfig
-from fjm_gym.step_kernel import NOISE_BLOCK, fjm_step, observation, observe
+from fjm_gym.step_kernel import NOISE_BLOCK, draw_episode, fjm_step, observation, observe
 
 __all__ = ["FJMVectorEnv", "MAX_NUM_ENVS", "NativeVectorEnv", "check_vector_arguments", "copy_seeds", "reset_mask",
            "serial_and_parallel"]
 
 #: Upper bound of ``num_envs`` (a copy's arrays take about 40 kB, most of it its noise block when
-#: noise is on; with a randomised disturbance or reference each copy also keeps an FJM-v0 env).
+#: noise is on).
 MAX_NUM_ENVS = 16_384
 
 #: Steps of time-only terms computed ahead when the copies share them (10.4 MB per 100 000 steps).
 _MAX_SHARED_STEPS = 1_000_000
 #: ... and at most this many bytes of them (many RK4 substeps make each step's row longer).
 _MAX_SHARED_BYTES = 128 * 2**20
-#: Uniform numbers drawn ahead from each copy's RNG for its resets when noise is off (see
-#: ``FJMVectorEnv``, "Resets"): one vectorised draw per ``DRAW_AHEAD / draws per reset`` resets.
+#: Uniform numbers drawn ahead from each copy's RNG for its resets when a reset draws nothing else
+#: (no noise, no random disturbance or reference; see ``FJMVectorEnv``, "Resets"): one vectorised
+#: draw per ``DRAW_AHEAD / draws per reset`` resets.
 DRAW_AHEAD = 256
 #: A copy's step prefetches the row of shared time-only terms of the copy this many places ahead
 #: (see :func:`_prefetch_row`).
@@ -113,43 +111,22 @@ def _reset_copy(c, g, drawn, dist, ref, noise, obs):
     """Reset the copy of record ``c`` (:data:`fjm_gym.records.VECTOR_COPY`) as ``FJMEnv.reset``
     does, and write its reset observation ``obs`` (its info: :func:`_write_info` of ``c.out``).
 
-    With ``g.draw_resets`` (``g``: the shared :data:`fjm_gym.records.VECTOR_CONSTANTS`), the
-    copy's randomisation is drawn here from ``drawn`` (its uniform numbers in [0, 1), in its
-    RNG's stream order, from ``c.draw_i`` on), by NumPy's formulas (``Generator.uniform(lo, hi)``
-    is ``lo + (hi − lo)·u``) in FJMEnv's order: the load-mass ratio, the five parameter factors,
-    the four of ``x(0)``. Otherwise the caller has loaded the episode (``c.x``, ``c.p``, the
-    tables) from an ``FJMEnv`` reset. Row 0 of the copy's ``noise`` block is the reset
-    observation's, as in ``FJMEnv.reset``; ``dist`` and ``ref`` are the copy's tables.
+    The episode is drawn by FJMEnv's own draw, :func:`fjm_gym.step_kernel.draw_episode` with the
+    record ``g.draw`` (``g``: the shared :data:`fjm_gym.records.VECTOR_CONSTANTS`), from ``drawn``
+    (the copy's uniform numbers, in its RNG's stream order, from ``c.draw_i`` on). The caller has
+    drawn the rest with :meth:`fjm_gym.env.EpisodeDraw.draw` as FJMEnv does: a random disturbance
+    or reference into the copy's tables ``dist``, ``ref``, and with noise the copy's ``noise``
+    block, whose row 0 is the reset observation's.
 
     Returns False if ``x(0)`` lies outside the bounds (the copy is then not usable: the caller
     raises ``ValueError``, as ``FJMEnv.reset`` does).
     """
     plant = c.plant
-    p = plant.p
     x = c.x
-    if g.draw_resets:
-        j = c.draw_i
-        for m in range(6):
-            p[m] = g.base_p[m]
-        if g.random_mass:
-            lo, hi = g.ratio_lo, g.ratio_hi
-            ratio = lo + (hi - lo) * drawn[j]
-            j += 1
-            p[0] = p[0] * ratio  # M and I scale together: a load of the same shape
-            p[P_I] = p[P_I] * ratio
-        s = g.param_spread
-        if s > 0.0:
-            lo, hi = 1.0 - s, 1.0 + s
-            p[0] = p[0] * (lo + (hi - lo) * drawn[j])  # M, L, K, I, J in FJMEnv's order (g is not drawn)
-            for m in range(1, 5):
-                p[m + 1] = p[m + 1] * (lo + (hi - lo) * drawn[j + m])
-            j += 5
-        plant.w2_in = p[P_J] if g.w2_in_is_j else p[P_I]
-        c.draw_i = j + 4
-        for m in range(4):
-            x[m] = c.x0[m] + (-1.0 + 2.0 * drawn[j + m]) * c.x0_spread[m]
-            if not abs(x[m]) < plant.bound[m]:
-                return False
+    j = c.draw_i
+    c.draw_i = j + g.draw.n_draws
+    if not draw_episode(g.draw, drawn, j, c.x0, c.x0_spread, plant, x):
+        return False
     reset_actuator(c.act)  # the motor starts without torque
     c.k = 0
     c.elapsed = 0
@@ -382,17 +359,16 @@ class FJMVectorEnv(NativeVectorEnv):
     ## Resets
 
     Each copy has its own RNG (a :class:`numpy.random.Generator` made by Gymnasium's
-    ``seeding.np_random`` as ``FJMEnv.reset(seed=...)`` makes it), and its resets draw from it
-    what ``FJMEnv.reset`` draws, in the same order: the load-mass ratio and parameter factors
-    (``load_mass_ratio``, ``param_spread``), ``x(0)`` (``x0_spread``) and the first block of
-    measurement noise. The resets run in the compiled call with the steps (the autoresets) or in
-    one compiled call (``reset``), and take their uniform numbers from a per-copy buffer of the
-    RNG's stream drawn ahead in one vectorised call (``DRAW_AHEAD`` numbers, refilled right after
-    the reset that leaves less than one reset's worth, so an autoreset needs no Python; when noise
-    is on, exactly those of the next reset, drawn just before it together with its noise block,
-    so that the stream order stays FJMEnv's). A randomised disturbance or reference (the ``randomized``
-    scenario) is drawn by Python code, so with one each copy keeps an ``FJMEnv`` that does its
-    resets in Python, as before.
+    ``seeding.np_random`` as ``FJMEnv.reset(seed=...)`` makes it), and its resets draw from it with
+    FJM-v0's own draw, in the same order: :class:`fjm_gym.env.EpisodeDraw` in Python (the reset's
+    uniform numbers, a random disturbance or reference family, the first block of measurement
+    noise) and the compiled :func:`fjm_gym.step_kernel.draw_episode` (the load-mass ratio, the
+    parameter factors and ``x(0)`` from those numbers). The resets run in the compiled call with
+    the steps (the autoresets) or in one compiled call (``reset``). When a reset draws nothing but
+    its uniform numbers (no noise, no random disturbance or reference), those of many resets are
+    drawn ahead into a per-copy buffer in one vectorised call (``DRAW_AHEAD`` numbers, refilled
+    right after the reset that leaves less than one reset's worth), so an autoreset needs no
+    Python; otherwise the Python part of each copy's reset is drawn just before it.
 
     ## Spaces
 
@@ -469,10 +445,8 @@ class FJMVectorEnv(NativeVectorEnv):
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
         self._parallel = bool(parallel)
-        # A randomised disturbance or reference is drawn by Python code: then one FJMEnv per copy
-        # does its resets (never stepped: the kernel steps the copies).
-        random_tables = is_random_disturbance(cfg.disturbance) or is_random_reference(cfg.reference)
-        self._configurators = [first] + [FJMEnv(scenario, **overrides) for _ in range(n - 1)] if random_tables else None
+        self._draw = EpisodeDraw(cfg)  # how a reset draws an episode: FJMEnv.reset's draw
+        random_tables = self._draw.random_tables
         self._rngs: list[np.random.Generator | None] = [None] * n
 
         ki = first.kernel_inputs()
@@ -485,20 +459,18 @@ class FJMVectorEnv(NativeVectorEnv):
         self._shared = np.zeros((max(1, n_shared), width))
         if n_shared:
             fill_time_terms(cfg.dt, n_sub, ki["dist_terms"], ki["ref_terms"], self._shared)
-        random_mass, spread = cfg.load_mass_ratio is not None, cfg.param_spread
-        self._random_params = random_mass or spread > 0
+        self._random_params = self._draw.random_params
         #: uniform numbers one reset draws: the load-mass ratio, five parameter factors, x(0)
-        self._draws_per_reset = int(random_mass) + (5 if spread > 0 else 0) + 4
+        self._draws_per_reset = self._draw.n_draws
+        #: a reset draws nothing but its uniform numbers: those of many resets are drawn ahead
+        self._ahead = not (random_tables or self._noisy)
         self._consts = np.zeros(1, dtype=VECTOR_CONSTANTS)
         g = self._consts[0]
         g["sensor"] = ki["sensor"][0]  # what is measured (fjm_gym.sensors)
         g["n_shared"] = n_shared
         g["max_steps"] = -1 if self.max_episode_steps is None else self.max_episode_steps
-        g["draw_resets"], g["draws_per_reset"] = not random_tables, self._draws_per_reset
-        g["random_mass"], g["param_spread"], g["w2_in_is_j"] = random_mass, spread, cfg.d2_reading == "physical"
-        if random_mass:
-            g["ratio_lo"], g["ratio_hi"] = cfg.load_mass_ratio
-        g["base_p"] = cfg.params.as_array()  # the true plant before the randomisation
+        g["draw_resets"], g["draws_per_reset"] = self._ahead, self._draws_per_reset
+        self._consts["draw"] = self._draw.record
 
         # The copies' episodes, one record each, advanced in place by the kernels.
         self._copies = np.zeros(n, dtype=VECTOR_COPY)
@@ -512,7 +484,7 @@ class FJMVectorEnv(NativeVectorEnv):
         self._set_state_rows(slice(None), ki["dist_terms"])
         self._ref = np.zeros((n, max(1, ki["ref_terms"].shape[0]), 4))
         self._ref[:, :ki["ref_terms"].shape[0]] = ki["ref_terms"]
-        ahead = 1 if random_tables else (self._draws_per_reset if self._noisy else DRAW_AHEAD)
+        ahead = DRAW_AHEAD if self._ahead else self._draws_per_reset
         self._draws = np.zeros((n, ahead))  # each copy's stream of uniform numbers for its resets, from draw_i on
         c["draw_i"] = ahead  # (all used: none drawn yet)
         self._noise = np.zeros((n, NOISE_BLOCK, 4) if self._noisy else (n, 1, 4))
@@ -531,20 +503,15 @@ class FJMVectorEnv(NativeVectorEnv):
     # -- resets ----------------------------------------------------------------------------------
     def _rng(self, i: int) -> np.random.Generator:
         """Copy ``i``'s RNG (made unseeded at first use, as ``gymnasium.Env.np_random`` is)."""
-        if self._configurators is not None:
-            return self._configurators[i].np_random
         rng = self._rngs[i]
         if rng is None:
             rng = self._rngs[i] = seeding.np_random()[0]
         return rng
 
-    def _load_copy(self, i: int, seed: Any, options: dict | None) -> None:
-        """Reset copy ``i`` with its configurator (a randomised disturbance or reference) and copy
-        its episode into the arrays; the compiled reset then only observes it."""
-        env = self._configurators[i]
-        _, info = env.reset(seed=seed, options=options)
-        ki = env.kernel_inputs()
-        dist, ref = ki["dist_terms"], ki["ref_terms"]
+    def _load_tables(self, i: int, tables: EpisodeTables) -> None:
+        """Give copy ``i`` the disturbance and reference ``tables`` of its next episode (widening
+        every copy's tables if they have more rows)."""
+        dist, ref = tables.dist_terms, tables.ref_terms
         if dist.shape[0] > self._dist.shape[1]:  # a drawn disturbance with more terms: widen the tables
             more = np.zeros((self.num_envs, dist.shape[0] - self._dist.shape[1], 5))
             self._dist = np.concatenate([self._dist, more], axis=1)
@@ -557,10 +524,7 @@ class FJMVectorEnv(NativeVectorEnv):
         self._ref[i, :ref.shape[0]] = ref
         c = self._copies[i]
         c["n_dist"], c["n_ref"] = dist.shape[0], ref.shape[0]
-        c["x"], c["plant"] = ki["x"], ki["plant"][0]
-        if self._noisy:
-            self._noise[i] = env.draw_noise(NOISE_BLOCK)  # row 0 is the reset observation's
-        self._params[i] = info["params"]
+        self._copies["plant"]["dist_scale"][i] = tables.dist_scale
 
     def _set_state_rows(self, copies: Any, dist_terms: np.ndarray) -> None:
         """Give ``copies`` (an index or a slice) the velocity-dependent rows of ``dist_terms``
@@ -570,33 +534,36 @@ class FJMVectorEnv(NativeVectorEnv):
         self._copies["n_dist_state"][copies] = rows.shape[0]
 
     def _prepare_resets(self, copies: np.ndarray) -> None:
-        """Draw, from each copy's RNG, what its next reset needs before the compiled reset runs."""
-        if self._configurators is not None:
-            for i in copies:
-                self._load_copy(int(i), None, None)
-            return
-        if self._noisy:  # this reset's numbers, then its noise block: FJMEnv.reset's order
-            for i in copies:
-                rng = self._rng(int(i))
-                self._draws[i] = rng.random(self._draws_per_reset)
-                self._copies[i]["draw_i"] = 0
-                self._noise[i] = rng.standard_normal((NOISE_BLOCK, 4))
-        else:
+        """Draw, from each copy's RNG, what its next reset needs before the compiled reset runs:
+        FJMEnv.reset's draw (:meth:`fjm_gym.env.EpisodeDraw.draw`, then the noise block), or,
+        when a reset draws nothing but its uniform numbers, those drawn ahead (:meth:`_draw_ahead`)."""
+        if self._ahead:
             self._draw_ahead(copies)
+        else:
+            draw, draw_i = self._draw, self._copies["draw_i"]
+            for i in copies:
+                i = int(i)
+                rng = self._rng(i)
+                tables = draw.draw(rng, self._draws[i])
+                draw_i[i] = 0
+                if tables is not None:
+                    self._load_tables(i, tables)
+                if self._noisy:
+                    draw.draw_noise(rng, self._noise[i])  # row 0 is the reset observation's
         if self._random_params:
             self._params[copies] = None  # made from the drawn row when asked for
 
     def _draw_ahead(self, copies: np.ndarray) -> None:
-        """Without noise: refill the drawn numbers of those of ``copies`` that have less than a
-        reset's worth left (the rest of the buffer first, then the next numbers of the copy's
-        stream). Done after each reset that leaves a copy short (the step kernel counts them),
-        so that the compiled autoresets never wait for Python."""
+        """Without noise and random tables: refill the drawn numbers of those of ``copies`` that
+        have less than a reset's worth left (the rest of the buffer first, then the next numbers
+        of the copy's stream). Done after each reset that leaves a copy short (the step kernel
+        counts them), so that the compiled autoresets never wait for Python."""
         ahead, need = self._draws.shape[1], self._draws_per_reset
         draw_i = self._copies["draw_i"]
         for i in copies[draw_i[copies] > ahead - need]:
             left = ahead - draw_i[i]
             self._draws[i, :left] = self._draws[i, ahead - left:]
-            self._draws[i, left:] = self._rng(int(i)).random(ahead - left)
+            self._draw.draw_ahead(self._rng(int(i)), self._draws[i, left:])
             draw_i[i] = 0
 
     def _reset_options(self, options: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -624,7 +591,7 @@ class FJMVectorEnv(NativeVectorEnv):
         if reset is not None:
             params = np.empty(self.num_envs, dtype=object)  # None everywhere (faster than np.full)
             copies = reset.nonzero()[0]  # (np.flatnonzero's Python wrapper costs 0.8 µs more per step)
-            if self._random_params and self._configurators is None:
+            if self._random_params:
                 for i in copies:
                     params[i] = self._copy_params(int(i))
             else:
@@ -643,20 +610,16 @@ class FJMVectorEnv(NativeVectorEnv):
         mask = reset_mask(options.pop("reset_mask", None), self.num_envs, self._has_reset)
         copies = np.flatnonzero(mask)
         c = self._copies
-        if self._configurators is not None:
-            for i in copies:
-                self._load_copy(int(i), seeds[i], options or None)
-        else:
-            x0, spread = self._reset_options(options)
-            for i in copies:
-                if seeds[i] is not None:
-                    self._rngs[i] = seeding.np_random(seeds[i])[0]  # as gymnasium.Env.reset(seed=...)
-                    c["draw_i"][i] = self._draws.shape[1]  # the numbers drawn ahead belong to the old stream
-            self._prepare_resets(copies)
-            if x0 is not None:
-                c["x0"][copies] = x0
-            if spread is not None:
-                c["x0_spread"][copies] = spread
+        x0, spread = self._reset_options(options)
+        for i in copies:
+            if seeds[i] is not None:
+                self._rngs[i] = seeding.np_random(seeds[i])[0]  # as gymnasium.Env.reset(seed=...)
+                c["draw_i"][i] = self._draws.shape[1]  # the numbers drawn ahead belong to the old stream
+        self._prepare_resets(copies)
+        if x0 is not None:
+            c["x0"][copies] = x0
+        if spread is not None:
+            c["x0_spread"][copies] = spread
         obs = self._obs.copy()  # copies not reset keep their last observation
         info = np.zeros(self.num_envs, dtype=VECTOR_INFO)
         bad = _reset_copies(mask, c, self._consts, self._dist, self._ref, self._draws, self._noise, obs, info)
@@ -665,7 +628,7 @@ class FJMVectorEnv(NativeVectorEnv):
         if bad >= 0:
             self._has_reset = False
             raise ValueError(f"initial state of copy {bad} lies outside state_bound {list(self.config.state_bound)}")
-        if self._configurators is None and not self._noisy:
+        if self._ahead:
             self._draw_ahead(copies)  # the autoresets of the steps find their numbers drawn
         self._autoreset[mask] = False
         self._ended = int(self._autoreset.sum())
@@ -682,13 +645,13 @@ class FJMVectorEnv(NativeVectorEnv):
         reset = None
         if self._ended:
             reset = autoreset.copy()  # the kernel overwrites autoreset with this step's episode ends
-            if self._configurators is not None or self._noisy:
+            if not self._ahead:
                 self._prepare_resets(np.flatnonzero(reset))
             elif self._random_params:
                 self._params[reset] = None  # made from the drawn row when asked for
         if self._noise_used:  # a copy whose noise block is used up draws the next one, as FJMEnv.step does
             for i in np.flatnonzero((self._copies["noise_i"] >= NOISE_BLOCK) & ~autoreset):
-                self._noise[i] = self._rng(int(i)).standard_normal((NOISE_BLOCK, 4))
+                self._draw.draw_noise(self._rng(int(i)), self._noise[i])
                 self._copies[i]["noise_i"] = 0
         obs = np.empty((n, self._obs_size))
         rew = np.empty(n)
@@ -731,8 +694,6 @@ class FJMVectorEnv(NativeVectorEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        for env in self._configurators or ():
-            env.close()
 
     # -- copies ----------------------------------------------------------------------------------
     def __getstate__(self) -> dict[str, Any]:

@@ -1,7 +1,7 @@
 """FJMVectorEnv against N independent FJM-v0 envs in Gymnasium's SyncVectorEnv, and its autoreset.
 
 Equality is bit for bit: every copy runs the env's own step kernels on the same arguments, and
-its resets are done by an FJMEnv of its own (same RNG, same draws).
+its resets draw with FJM-v0's own draw from an RNG seeded as FJM-v0's (tests/test_reset_draw.py).
 """
 
 from __future__ import annotations
@@ -44,10 +44,11 @@ def assert_same_info(a, b, t):
 @pytest.mark.parametrize("kwargs, max_steps, n_steps, amplitude", [
     ({}, 40, 130, 0.02),  # truncations and autoresets
     ({"scenario": "paper-noise"}, 1100, 1200, 0.02),  # noise blocks of 1024 rows used up mid-episode
+    ({"scenario": "paper-noise"}, 20, 100, 0.02),  # four autoresets per copy, each drawing its noise block
     ({"scenario": "randomized"}, 60, 130, 0.02),  # per-copy random tables and parameters
     ({"state_bound": (100.0, 1e4, 100.0, 30.0)}, 200, 150, 0.002),  # divergences (terminated)
     ({"substeps": 2, "effort_weight": 0.1, "scenario": "saturation"}, 50, 80, 2.0),  # clipped actions
-], ids=["paper", "noise", "randomized", "diverging", "substeps"])
+], ids=["paper", "noise", "noise-resets", "randomized", "diverging", "substeps"])
 def test_vector_env_equals_sync_vector_env(kwargs, max_steps, n_steps, amplitude):
     vec, ref = make_pair(3, max_steps, **kwargs)
     assert assert_same_episodes(vec, ref, 7, n_steps, amplitude) > 0  # each case is meant to end episodes
