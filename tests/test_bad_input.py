@@ -430,7 +430,7 @@ def test_other_entry_points_name_their_arguments():
     from fjm_gym.vector_env import FJMVectorEnv
 
     with pytest.raises(ValueError, match=r"num_envs must be an integer >= 1 and <= 16384"):
-        FJMVectorEnv(10**9)  # built 10⁹ configurator envs
+        FJMVectorEnv(10**9)  # would allocate 10⁹ copies
     vec = FJMVectorEnv(2, max_episode_steps=10)
     with pytest.raises(TypeError, match="options must be a dict"):
         vec.reset(seed=0, options="x0")

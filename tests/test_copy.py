@@ -151,7 +151,7 @@ def test_shallow_copy_of_the_env_is_independent():
 @pytest.mark.parametrize("how", list(ALL_COPIERS))
 def test_vector_env_copy_continues_bit_for_bit(how):
     # Every copy has crossed a noise block and is truncated 100 steps after the copy is made:
-    # the autoresets draw from the configurators' carried RNGs.
+    # the autoresets draw from the copies' carried RNGs.
     env = FJMVectorEnv(3, scenario="paper-noise", max_episode_steps=1600)
     env.reset(seed=11)
     for a in _actions(1500).reshape(-1, 1, 1).repeat(3, axis=1):
