@@ -511,18 +511,18 @@ def main(argv: list[str] | None = None) -> int:
     def defaults(name: str) -> tuple[str, str, Any]:  # a controller with its own defaults (the paper's gains)
         return (f"{name.upper()} ({'paper' if REGISTRY[name].paper else 'default'} gains)", CLASSIC, (name, {}))
 
-    # every registered controller: the proposed one first, then its presets and the others'
-    names = controller_names()
-    jobs: list[tuple[str, str, Any]] = [defaults(names[0])]
+    # every registered controller in its order, each with its own gains, then its presets by budget
     presets = [load_preset(name) for name in available_presets()]
-    presets.sort(key=lambda p: (p["controller"], p.get("budgets", {}).get("rms_torque_Nm", math.inf), p["name"]))
-    for preset in presets:  # by controller, then torque budget
-        name = preset["name"]
-        jobs.append((f"{preset['controller'].upper()} {name}", CLASSIC, (preset["controller"], {"preset": name})))
-        if preset["controller"] == "rbcfc":  # the classic lag fix (RBCFC alpha1_feedforward) counts as classic
-            jobs.append((f"RBCFC {name} + feed-forward", CLASSIC,
-                         ("rbcfc", {"preset": name, "alpha1_feedforward": "filter-delay"})))
-    jobs += [defaults(name) for name in names[1:]]
+    presets.sort(key=lambda p: (p.get("budgets", {}).get("rms_torque_Nm", math.inf), p["name"]))
+    jobs: list[tuple[str, str, Any]] = []
+    for controller in controller_names():
+        jobs.append(defaults(controller))
+        for preset in (p for p in presets if p["controller"] == controller):
+            name = preset["name"]
+            jobs.append((f"{controller.upper()} {name}", CLASSIC, (controller, {"preset": name})))
+            if controller == "rbcfc":  # the classic lag fix (RBCFC alpha1_feedforward) counts as classic
+                jobs.append((f"RBCFC {name} + feed-forward", CLASSIC,
+                             ("rbcfc", {"preset": name, "alpha1_feedforward": "filter-delay"})))
     jobs += [(label, LEARNED, (model, entry)) for label, model, entry in learned]
     rows: dict[str, list[dict[str, list[EpisodeResult]]]] = {}
     kinds: dict[str, str] = {}
