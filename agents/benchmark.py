@@ -590,7 +590,9 @@ def build_report(rows: Mapping[str, list[Mapping[str, list[EpisodeResult]]]], ki
              "torque is at most this row's; \"worst case\": the largest per-case ratio to that row (worst seed).")
     text = (intro + "\n\n" + table + "\n\nRMS e1 (rad, t > 2.4 s) per held-out case:\n\n" + case_table
             + "\n\n" + verdict)
-    markdown = ("Produced by `fjm-benchmark --out docs/benchmark`.\n\n" + text + "\n\n![RMS e1 vs RMS torque](pareto.png)\n")
+    # the tables and the verdict between markers, so that a page can include them as they are written
+    markdown = ("Produced by `fjm-benchmark --out docs/benchmark`.\n\n<!-- --8<-- [start:tables] -->\n" + text
+                + "\n<!-- --8<-- [end:tables] -->\n\n![RMS e1 vs RMS torque](pareto.png)\n")
     return {"text": text, "markdown": markdown, "verdict": verdict, "summaries": summaries, "refs": refs,
             "ratios": ratios}
 
