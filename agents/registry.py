@@ -55,9 +55,7 @@ class ControllerSpec:
     :param paper: one of the paper's Section 5 controllers (``fjm-reproduce`` runs them).
     :param color: its colour in figures (a matplotlib colour).
     :param search_space: its ``fjm-tune`` search space: gain -> ``(low, high)`` (log-uniform) or a
-        list of choices.
-    :param default_gains: its gains that the search space's ranges must contain (the defaults, for a
-        check of the space).
+        list of choices; its default gains lie inside.
     """
 
     name: str
