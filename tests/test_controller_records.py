@@ -133,3 +133,14 @@ def test_predict_writes_the_signals_by_name_and_refuses_a_foreign_state():
         policy.predict(obs, state=np.zeros(3))
     with pytest.raises(ValueError, match="RBCFC's state dtype"):  # another controller's state
         policy.predict(obs, state=AFCFC(env).new_state(1))
+
+
+@pytest.mark.parametrize("spec", [s for s in SPECS if s.search_space], ids=[s.name for s in SPECS if s.search_space])
+def test_the_search_space_holds_the_controllers_own_gains(spec):
+    # fjm-tune starts every study from them (its trial 0)
+    defaults = spec.policy().gains
+    for gain, allowed in spec.search_space.items():
+        if isinstance(allowed, list):
+            assert defaults[gain] in allowed, gain
+        else:
+            assert allowed[0] <= defaults[gain] <= allowed[1], gain
