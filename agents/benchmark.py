@@ -506,16 +506,23 @@ def main(argv: list[str] | None = None) -> int:
         require("train", "torch").set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs: list[tuple[str, str, Any]] = [("RBCFC (paper gains)", CLASSIC, ("rbcfc", {}))]
+    from fjm_agents.registry import REGISTRY, controller_names
+
+    def defaults(name: str) -> tuple[str, str, Any]:  # a controller with its own defaults (the paper's gains)
+        return (f"{name.upper()} ({'paper' if REGISTRY[name].paper else 'default'} gains)", CLASSIC, (name, {}))
+
+    # every registered controller in its order, each with its own gains, then its presets by budget
     presets = [load_preset(name) for name in available_presets()]
-    presets.sort(key=lambda p: (p["controller"], p.get("budgets", {}).get("rms_torque_Nm", math.inf), p["name"]))
-    for preset in presets:  # by controller, then torque budget
-        name = preset["name"]
-        jobs.append((f"{preset['controller'].upper()} {name}", CLASSIC, (preset["controller"], {"preset": name})))
-        if preset["controller"] == "rbcfc":  # the classic lag fix (RBCFC alpha1_feedforward) counts as classic
-            jobs.append((f"RBCFC {name} + feed-forward", CLASSIC,
-                         ("rbcfc", {"preset": name, "alpha1_feedforward": "filter-delay"})))
-    jobs += [("CBC (paper gains)", CLASSIC, ("cbc", {})), ("AFCFC (paper gains)", CLASSIC, ("afcfc", {}))]
+    presets.sort(key=lambda p: (p.get("budgets", {}).get("rms_torque_Nm", math.inf), p["name"]))
+    jobs: list[tuple[str, str, Any]] = []
+    for controller in controller_names():
+        jobs.append(defaults(controller))
+        for preset in (p for p in presets if p["controller"] == controller):
+            name = preset["name"]
+            jobs.append((f"{controller.upper()} {name}", CLASSIC, (controller, {"preset": name})))
+            if controller == "rbcfc":  # the classic lag fix (RBCFC alpha1_feedforward) counts as classic
+                jobs.append((f"RBCFC {name} + feed-forward", CLASSIC,
+                             ("rbcfc", {"preset": name, "alpha1_feedforward": "filter-delay"})))
     jobs += [(label, LEARNED, (model, entry)) for label, model, entry in learned]
     rows: dict[str, list[dict[str, list[EpisodeResult]]]] = {}
     kinds: dict[str, str] = {}
@@ -583,7 +590,9 @@ def build_report(rows: Mapping[str, list[Mapping[str, list[EpisodeResult]]]], ki
              "torque is at most this row's; \"worst case\": the largest per-case ratio to that row (worst seed).")
     text = (intro + "\n\n" + table + "\n\nRMS e1 (rad, t > 2.4 s) per held-out case:\n\n" + case_table
             + "\n\n" + verdict)
-    markdown = ("Produced by `fjm-benchmark --out docs/benchmark`.\n\n" + text + "\n\n![RMS e1 vs RMS torque](pareto.png)\n")
+    # the tables and the verdict between markers, so that a page can include them as they are written
+    markdown = ("Produced by `fjm-benchmark --out docs/benchmark`.\n\n<!-- --8<-- [start:tables] -->\n" + text
+                + "\n<!-- --8<-- [end:tables] -->\n\n![RMS e1 vs RMS torque](pareto.png)\n")
     return {"text": text, "markdown": markdown, "verdict": verdict, "summaries": summaries, "refs": refs,
             "ratios": ratios}
 

@@ -66,39 +66,46 @@ class ModelMismatchWarning(UserWarning):
     tolerate, so the episode is expected to diverge."""
 
 
-def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold matrices of the nominal plant (1) linearised at the origin, no disturbance."""
+def _plant_a(p: Any) -> np.ndarray:
+    """The plant (1) linearised at the origin, no disturbance, with the held torque as a fifth
+    state: ``[A B; 0 0]`` (5×5)."""
     mgl = p.M * p.g * p.L
     a = np.zeros((5, 5))
     a[0, 1] = 1.0
     a[1, 0], a[1, 2] = -(p.K + mgl) / p.I, p.K / p.I
     a[2, 3] = 1.0
     a[3, 0], a[3, 2], a[3, 4] = p.K / p.J, -p.K / p.J, 1.0 / p.J
-    e = expm(a * dt)
+    return a
+
+
+def _plant_zoh(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold matrices of the nominal plant (1) linearised at the origin, no disturbance."""
+    e = expm(_plant_a(p) * dt)
     return e[:4, :4], e[:4, 4]
 
 
 def _radius(cls: type, constants: np.ndarray, u_max: float, nominal: Any, dt: float) -> float:
     """Spectral radius of one period of the sampled closed loop of controller class ``cls``
-    (its compiled step, through ``cls._act_batch``), linearised at the origin."""
-    from fjm_agents.records import internal_states, new_state, set_internal_states
+    (its compiled step, through its ``batch_kernel()``), linearised at the origin."""
+    from fjm_agents.registry import spec_of
 
+    records = spec_of(cls.kind).records
     ad, bd = _plant_zoh(nominal, dt)
-    act_batch = cls._act_batch
+    act_batch = cls.batch_kernel()
     obs = np.zeros((1, 9))  # the state, then a zero reference
     action = np.empty((1, 1), dtype=np.float32)
-    n_int = internal_states(new_state(1)).shape[1]  # the controller's internal states (the signals are outputs only)
+    n_int = records.internal_states(records.new_state(1)).shape[1]  # (the signals are outputs only)
     n = 4 + n_int
 
     def period(z: np.ndarray) -> np.ndarray:
-        s = new_state(1)
-        set_internal_states(s, z[None, 4:])
+        s = records.new_state(1)
+        records.set_internal_states(s, z[None, 4:])
         s["fresh"] = 0  # a running controller, not its first step
         x = z[:4]
         obs[0, :4] = x
         act_batch(s, constants, obs, u_max, action)
         u = s[0]["sig"]["torque"]  # the torque the step returns
-        return np.concatenate([ad @ x + bd * u, internal_states(s)[0]])
+        return np.concatenate([ad @ x + bd * u, records.internal_states(s)[0]])
 
     # Central differences: the loop is linear near the origin up to float32 action rounding,
     # a relative 6e-8 of each column, far below what decides stability.
@@ -135,9 +142,10 @@ def sampled_spectral_radius(policy: Any, dt: float | None = None) -> float:
 @functools.lru_cache(maxsize=1024)
 def _cached_radius(cls: type, constants: bytes, u_max: float, nominal: Any, dt: float) -> float:
     # Every construction checks its controller: a vector env or a sweep builds the same one often.
-    from fjm_agents.records import CONSTANTS_DTYPE
+    from fjm_agents.registry import spec_of
 
-    return _radius(cls, np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy(), u_max, nominal, dt)
+    dtype = spec_of(cls.kind).records.constants
+    return _radius(cls, np.frombuffer(constants, dtype=dtype).copy(), u_max, nominal, dt)
 
 
 @functools.lru_cache(maxsize=256)
@@ -200,15 +208,9 @@ def check_sampling(policy: Any, mode: str, stacklevel: int = 3) -> None:
 
 def _plant_zoh_series(p: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_plant_zoh` by a Taylor series with scaling and squaring in NumPy (the same matrices
-    to ~1e-14): scipy's ``expm`` of a 5×5 goes through OpenBLAS, whose threads, on a busy machine,
-    made it take 12 ms instead of 8 µs, too slow for a check made at every reset."""
-    mgl = p.M * p.g * p.L
-    a = np.zeros((5, 5))
-    a[0, 1] = 1.0
-    a[1, 0], a[1, 2] = -(p.K + mgl) / p.I, p.K / p.I
-    a[2, 3] = 1.0
-    a[3, 0], a[3, 2], a[3, 4] = p.K / p.J, -p.K / p.J, 1.0 / p.J
-    a *= dt
+    to ~1e-14): scipy's ``expm`` of a 5×5 goes through OpenBLAS, whose threads on a busy machine
+    make it far too slow for a check made at every reset."""
+    a = _plant_a(p) * dt
     squarings = max(0, math.ceil(math.log2(max(np.abs(a).sum(axis=1).max(), 1e-300) / 0.25)))
     a /= 2.0 ** squarings
     term, e = np.eye(5), np.eye(5)
@@ -227,22 +229,23 @@ def _step_jacobian(cls: type, constants: bytes, u_max: float) -> tuple[np.ndarra
     columns the state ``x`` then the internal states before it; and the indices of the columns
     kept (as :func:`_radius`: a state that only holds itself says nothing about the loop). It does
     not depend on the plant, so one serves every true plant."""
-    from fjm_agents.records import CONSTANTS_DTYPE, internal_states, new_state, set_internal_states
+    from fjm_agents.registry import spec_of
 
-    c = np.frombuffer(constants, dtype=CONSTANTS_DTYPE).copy()
-    act_batch = cls._act_batch
+    records = spec_of(cls.kind).records
+    c = np.frombuffer(constants, dtype=records.constants).copy()
+    act_batch = cls.batch_kernel()
     obs = np.zeros((1, 9))
     action = np.empty((1, 1), dtype=np.float32)
-    n_int = internal_states(new_state(1)).shape[1]
+    n_int = records.internal_states(records.new_state(1)).shape[1]
     n = 4 + n_int
 
     def step(z: np.ndarray) -> np.ndarray:
-        s = new_state(1)
-        set_internal_states(s, z[None, 4:])
+        s = records.new_state(1)
+        records.set_internal_states(s, z[None, 4:])
         s["fresh"] = 0
         obs[0, :4] = z[:4]
         act_batch(s, c, obs, u_max, action)
-        return np.concatenate([[s[0]["sig"]["torque"]], internal_states(s)[0]])
+        return np.concatenate([[s[0]["sig"]["torque"]], records.internal_states(s)[0]])
 
     eps = 1e-6  # as _radius
     jac = np.empty((1 + n_int, n))

@@ -250,8 +250,9 @@ def draw_episode(d, drawn, j, x0, x0_spread, plant, x):
 
 
 # -- the packed step used by FJMEnv.step ---------------------------------------------------------
-# A call of a compiled function costs about 40 ns per array argument, more than the RK4 step
-# itself, so FJMEnv keeps everything one episode needs in two arrays: the header, an
+# A compiled function's dispatcher checks each argument at each call, which costs more than the
+# RK4 step itself (`python benchmarks/bench_env.py`), so FJMEnv keeps everything one episode needs
+# in two arrays: the header, an
 # :data:`fjm_gym.records.EPISODE` array of length 1, and a float64 buffer of what varies in
 # length: the noise block, the disturbance table, the reference table and the row of time-only
 # terms of the current step (:func:`episode_tables`).
