@@ -33,7 +33,7 @@ import statistics
 import time
 
 try:
-    from fjm_agents.batch import Episode, run_batch
+    from fjm_agents.runners.batch import Episode, run_batch
 except ImportError:  # revisions before the package was named fjm_agents
     from agents.batch import Episode, run_batch
 

@@ -50,13 +50,13 @@ phases["first step"] = time.perf_counter() - t
     "simulate": """
 import gymnasium as gym
 from fjm_agents import RBCFC
-from fjm_agents.closed_loop import simulate
+from fjm_agents.runners.closed_loop import simulate
 t = time.perf_counter()
 env = gym.make("fjm_gym:FJM-v0"); simulate(RBCFC(env), env, seed=0, n_steps=1000)
 phases["first step"] = time.perf_counter() - t
 """,
     "run_batch": """
-from fjm_agents.batch import Episode, run_batch
+from fjm_agents.runners.batch import Episode, run_batch
 t = time.perf_counter()
 run_batch([Episode(controller="rbcfc", seed=s) for s in range(2)], n_steps=1000)
 phases["first step"] = time.perf_counter() - t
@@ -81,7 +81,7 @@ VARIANTS = {
 SPEED = """
 import gymnasium as gym, numpy as np
 from fjm_agents import RBCFC
-from fjm_agents.closed_loop import simulate
+from fjm_agents.runners.closed_loop import simulate
 env = gym.make("fjm_gym:FJM-v0"); policy = RBCFC(env)
 times = []
 for _ in range(7):
@@ -192,19 +192,19 @@ def main() -> None:
         afcfc.write_text(afcfc.read_text() + "\n# an edit\n")
         for name in ("FJM-v0", "simulate"):
             after = _probe(src, cache, PROBES[name])
-            rows.append(_row(f"after an edit of `agents/afcfc.py`: {LABELS[name]}", after["phases"]["first step"],
+            rows.append(_row(f"after an edit of `agents/controllers/afcfc.py`: {LABELS[name]}", after["phases"]["first step"],
                              None, "no recompile"))
             print(f"{rows[-1]['what']}: {rows[-1]['cold_s']:.2f} s", flush=True)
 
         out = Path(tmp) / "out"
         cache = Path(tmp) / "cache-reproduce"
-        cold = _command(src, cache, ["-m", "fjm_agents.reproduce", "--out", str(out)])
-        warm = _command(src, cache, ["-m", "fjm_agents.reproduce", "--out", str(out)])
+        cold = _command(src, cache, ["-m", "fjm_agents.commands.reproduce", "--out", str(out)])
+        warm = _command(src, cache, ["-m", "fjm_agents.commands.reproduce", "--out", str(out)])
         rows.append(_row("`fjm-reproduce --out …`", cold, warm, "≤ 30 s cold"))
         print(f"fjm-reproduce: cold {cold:.1f} s, warm {warm:.1f} s", flush=True)
         if args.commands:
             cache = Path(tmp) / "cache-benchmark"
-            bench = ["-m", "fjm_agents.benchmark", "--out", str(Path(tmp) / "bench")]
+            bench = ["-m", "fjm_agents.commands.benchmark", "--out", str(Path(tmp) / "bench")]
             cold = _command(src, cache, bench)
             warm = _command(src, cache, bench)
             rows.append(_row("`fjm-benchmark --out …`", cold, warm, ""))

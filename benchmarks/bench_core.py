@@ -17,7 +17,7 @@ Prints medians over ``--repeats``:
    trajectories;
 4. the episode runner with and without its borrowed views (:mod:`fjm_gym._views`), CPU time per step;
 5. without ``--quick``: the wall time of ``fjm-sweep``'s Monte-Carlo sample of 1002 ten-second episodes
-   (the command in :mod:`fjm_agents.sweep`'s documentation), figures included, on all cores.
+   (the command in :mod:`fjm_agents.commands.sweep`'s documentation), figures included, on all cores.
 
     python benchmarks/bench_core.py            # ~2 minutes on a quiet 2-core machine
     python benchmarks/bench_core.py --quick    # fewer repeats, one solve_ivp run
@@ -45,10 +45,10 @@ from scipy.integrate import solve_ivp
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import RBCFC
-from fjm_agents import batch
-from fjm_agents.batch import Episode, default_workers, episode_grid, run_batch
-from fjm_agents.closed_loop import new_work, run_closed_loop, run_settings
-from fjm_agents.records import METRICS_DTYPE, Recording, new_signals
+from fjm_agents.runners import batch
+from fjm_agents.runners.batch import Episode, default_workers, episode_grid, run_batch
+from fjm_agents.runners.closed_loop import new_work, run_closed_loop, run_settings
+from fjm_agents.controllers.records import METRICS_DTYPE, Recording, new_signals
 from fjm_gym.dynamics import derivative, fill_time_terms, time_terms_width
 from fjm_gym.env import FJMEnv
 from fjm_gym.references import evaluate_reference
@@ -114,7 +114,7 @@ def bench_batch(args: Args) -> None:
 
 
 def kernel_alone(n: int, env_kwargs: dict | None = None, policy_kwargs: dict | None = None, kernel=run_closed_loop):
-    """A function running one 10 s RBCFC episode through :func:`fjm_agents.closed_loop.run_closed_loop`
+    """A function running one 10 s RBCFC episode through :func:`fjm_agents.runners.closed_loop.run_closed_loop`
     (metrics, no recording), with the env reset, the controller built and the time-only table
     filled beforehand (FJM-v0 and RBCFC keywords: ``env_kwargs``, ``policy_kwargs``; ``kernel``: the
     runner, or a variant of it with the same arguments)."""
@@ -168,7 +168,7 @@ def bench_vector(args: Args) -> None:
 def continuous_rbcfc_rhs(env, policy: RBCFC):
     """dy/dt of the RBCFC closed loop in continuous time: y = [x (4), p1, p2 (RESO (8)-(9)),
     z1, z1d, z2, z2d, z3, z3d (SCF (4)), ξ1..ξ4 (compensation (16))], the same laws as
-    :func:`fjm_agents.rbcfc.rbcfc_act` without sampling (the torque never reaches u_max here)."""
+    :func:`fjm_agents.controllers.rbcfc.rbcfc_act` without sampling (the torque never reaches u_max here)."""
     k = env.unwrapped.kernel_inputs()
     g = policy.gains
     k1, k2, k3, k4, wn, zeta, b1, b2 = (g[n] for n in ("k1", "k2", "k3", "k4", "omega_n", "zeta", "beta1", "beta2"))
@@ -270,7 +270,7 @@ def bench_views(args: Args) -> None:
 
     import numba
 
-    from fjm_agents import closed_loop
+    from fjm_agents.runners import closed_loop
 
     source = textwrap.dedent(inspect.getsource(closed_loop._run_closed_loop.py_func)).replace("@njit\n", "")
     plain = "\n".join(line for line in source.splitlines()
@@ -304,7 +304,7 @@ SWEEP = ["--sample", "334", "--load-mass", "0.9:2", "--stiffness", "0.9:1.2", "-
 def bench_sweep(args: Args) -> None:
     import tempfile
 
-    from fjm_agents import sweep
+    from fjm_agents.commands import sweep
 
     with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringIO()):
         with contextlib.redirect_stdout(io.StringIO()):

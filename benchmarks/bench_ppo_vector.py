@@ -7,7 +7,7 @@ The same PPO (``MlpPolicy``, SB3's defaults but ``n_steps=64`` so that a rollout
 number of agent steps on
 
 * ``DummyVecEnv`` of ``gym.make("FJMResidual-v0")`` envs (one Python ``step`` per env), and
-* :class:`fjm_agents.sb3_vec_env.SB3VecEnv` of the native vector env
+* :class:`fjm_agents.residual.sb3_vec_env.SB3VecEnv` of the native vector env
   (``gym.make_vec("FJMResidual-v0", vectorization_mode="vector_entry_point")``, one compiled
   call per step of all envs),
 
@@ -34,7 +34,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import fjm_gym  # noqa: F401  (registers the envs)
-from fjm_agents.sb3_vec_env import SB3VecEnv
+from fjm_agents.residual.sb3_vec_env import SB3VecEnv
 
 KINDS = ("DummyVecEnv", "SB3VecEnv(native)")
 

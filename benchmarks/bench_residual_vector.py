@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 import fjm_gym  # noqa: F401  (registers the envs)
-from fjm_agents.records import RESIDUAL_VECTOR_INFO_DTYPE
+from fjm_agents.controllers.records import RESIDUAL_VECTOR_INFO_DTYPE
 
 
 def _step_rate(envs, actions) -> tuple[float, float]:

@@ -1,7 +1,7 @@
 """A train.py run on the *validation* episodes of the training distribution (never the held-out suite).
 
-The validation seeds (:data:`fjm_agents.heldout.VALIDATION_SEEDS`) of the training scenario
-(:data:`fjm_agents.heldout.TRAIN_ENV`), each also with 1 mrad / 1 mrad/s measurement noise (the level
+The validation seeds (:data:`fjm_agents.common.heldout.VALIDATION_SEEDS`) of the training scenario
+(:data:`fjm_agents.common.heldout.TRAIN_ENV`), each also with 1 mrad / 1 mrad/s measurement noise (the level
 ``fjm-tune`` budgets the torque with), 10 s from t = 0 as ``fjm-benchmark`` runs its cases: RMS e1
 and RMS torque after 2.4 s (over the agent steps that end after it) of the run's base controller
 alone and of the learned policy on top of it, and their ratio. This is what design choices of the
@@ -30,8 +30,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import fjm_gym  # noqa: E402,F401
-from fjm_agents.heldout import HELDOUT_CASES, TRAIN_ENV, VALIDATION_SEEDS, case_env_kwargs  # noqa: E402
-from fjm_agents.residual_env import FJMResidualEnv  # noqa: E402
+from fjm_agents.common.heldout import HELDOUT_CASES, TRAIN_ENV, VALIDATION_SEEDS, case_env_kwargs  # noqa: E402
+from fjm_agents.residual.residual_env import FJMResidualEnv  # noqa: E402
 
 TRANSIENT_END = 2.4  # s, as fjm-benchmark
 NOISE_STD = 1e-3

@@ -17,7 +17,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
-from fjm_agents.batch import Episode, run_batch
+from fjm_agents.runners.batch import Episode, run_batch
 from fjm_gym import PAPER_PARAMS as P
 
 matplotlib.use("Agg")  # files only, no window

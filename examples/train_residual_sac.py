@@ -21,7 +21,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from fjm_agents.residual_init import ZeroLastLayerCallback
+from fjm_agents.residual.residual_init import ZeroLastLayerCallback
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 parser.add_argument("--quick", action="store_true", help="300 steps, 2 evaluation episodes (for CI)")

@@ -22,9 +22,9 @@ if "FJM-v0" not in registry:
 if "FJMResidual-v0" not in registry:
     register(
         id="FJMResidual-v0",
-        entry_point="fjm_agents.residual_env:FJMResidualEnv",
+        entry_point="fjm_agents.residual.residual_env:FJMResidualEnv",
         max_episode_steps=EPISODE_STEPS // 10,  # 10 000 agent steps of 10 control steps: 10 s
-        vector_entry_point="fjm_agents.residual_vector_env:FJMResidualVectorEnv",
+        vector_entry_point="fjm_agents.residual.residual_vector_env:FJMResidualVectorEnv",
     )
 
 #: FJMResidualTrain-v0's keywords: the training configuration of ``fjm-train`` (train.py) with its
@@ -38,8 +38,8 @@ TRAIN_EPISODE_STEPS = 2_000
 if "FJMResidualTrain-v0" not in registry:
     register(
         id="FJMResidualTrain-v0",
-        entry_point="fjm_agents.residual_env:FJMResidualEnv",
+        entry_point="fjm_agents.residual.residual_env:FJMResidualEnv",
         max_episode_steps=TRAIN_EPISODE_STEPS,
         kwargs=TRAIN_KWARGS,
-        vector_entry_point="fjm_agents.residual_vector_env:FJMResidualVectorEnv",
+        vector_entry_point="fjm_agents.residual.residual_vector_env:FJMResidualVectorEnv",
     )

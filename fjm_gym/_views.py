@@ -8,7 +8,7 @@ reference: they are only valid while the parent array is alive, which in a kerne
 the parent as an argument is always the case. They hold exactly the parent's numbers.
 
 Used where a benchmark shows they matter: the episode runner
-(:func:`fjm_agents.closed_loop.run_closed_loop`; ``python benchmarks/bench_core.py``, figure 4, times
+(:func:`fjm_agents.runners.closed_loop.run_closed_loop`; ``python benchmarks/bench_core.py``, figure 4, times
 it with and without them) and the vector env's loop over copies.
 The records of :mod:`fjm_gym.records` need none: a record taken from its array (``plants[i]``)
 and its nested fields (``plant.p``, ``out.ref``) carry no reference count, so the plant's

@@ -247,7 +247,7 @@ class FJMEnv(gym.Env):
     held. The model, the integrator and the disturbances are compiled kernels
     (:mod:`fjm_gym.dynamics`) shared with the controllers' compiled loops and the tests; one
     ``step`` is a single compiled call (:func:`fjm_gym.step_kernel.packed_step`), so
-    :func:`fjm_agents.closed_loop.simulate` reproduces a Python ``step`` loop bit for bit.
+    :func:`fjm_agents.runners.closed_loop.simulate` reproduces a Python ``step`` loop bit for bit.
 
     Physical constants (Section 5): ``M = 0.25 kg``, ``g = 9.8 m/s²``, ``L = 0.45 m``,
     ``K = 5 N·m/rad``, ``I = 0.05 kg·m²``, ``J = 0.0005 kg·m²``.
@@ -556,7 +556,7 @@ class FJMEnv(gym.Env):
     def kernel_inputs(self) -> dict[str, Any]:
         """The arrays and constants the compiled kernels need for the current episode.
 
-        :func:`fjm_agents.closed_loop.simulate` and the vector env run the same kernels as
+        :func:`fjm_agents.runners.closed_loop.simulate` and the vector env run the same kernels as
         :meth:`step` with these, so their trajectories equal the env's. ``"plant"``, ``"sensor"``
         and ``"act"`` are record arrays of length 1 (:data:`fjm_gym.records.PLANT`,
         :data:`~fjm_gym.records.SENSOR`, :data:`~fjm_gym.records.ACTUATOR`), copies of the env's;
@@ -667,7 +667,7 @@ class FJMEnv(gym.Env):
 
     def render_state(self, x: np.ndarray, k: int):
         """Draw the true state ``x`` at control step ``k`` of this episode (for
-        :class:`fjm_agents.residual_env.FJMResidualEnv`, which advances the plant itself)."""
+        :class:`fjm_agents.residual.residual_env.FJMResidualEnv`, which advances the plant itself)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
             return None
@@ -681,7 +681,7 @@ class FJMEnv(gym.Env):
 
     def restart_rendering(self) -> None:
         """Show the next drawn state as a new episode's first frame, paced from now (for
-        :class:`fjm_agents.residual_env.FJMResidualEnv`, whose snapshot starts begin later than
+        :class:`fjm_agents.residual.residual_env.FJMResidualEnv`, whose snapshot starts begin later than
         the reset of this env; FJM-v0's own resets need no call: its time starts again at 0)."""
         if self._renderer is not None:
             self._renderer.restart()

@@ -1,7 +1,7 @@
 """The measurement model of FJM-v0: what a controller or an agent sees of the plant's state.
 
 One function, called from the one closed-loop step (:mod:`fjm_gym.step_kernel` for FJM-v0's
-``step``, :func:`fjm_agents.closed_loop_step.closed_loop_step` for the compiled closed loops), so a
+``step``, :func:`fjm_agents.runners.closed_loop_step.closed_loop_step` for the compiled closed loops), so a
 sensor is written here once and every runner has it.
 
 * ``measure="full"`` (the paper): the full state ``[q, q̇, θ, θ̇]`` is measured.

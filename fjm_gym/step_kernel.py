@@ -3,7 +3,7 @@ divergence check → what is observed at the period's end (and FJM-v0's reward).
 
 Every runner goes through :func:`plant_period`: FJM-v0's ``step`` (:func:`packed_step`), its
 vector env (:func:`fjm_step`, one copy), and the compiled closed loops of the controllers
-(:func:`fjm_agents.closed_loop_step.closed_loop_step`, which adds the measurement and the controller in
+(:func:`fjm_agents.runners.closed_loop_step.closed_loop_step`, which adds the measurement and the controller in
 front of it). The measurement model is :mod:`fjm_gym.sensors`, the actuator model
 :mod:`fjm_gym.actuator`, the plant :mod:`fjm_gym.dynamics`.
 

@@ -21,7 +21,7 @@ os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 def python_step_loop():
     """The Gymnasium loop ``env.step(policy.predict(obs))`` from ``env.reset(seed=seed)``: returns the
     true states (n + 1 rows), the measured states and the torques of ``n_steps`` steps, as arrays to
-    compare with a :class:`fjm_agents.closed_loop.Trajectory`. Fails if the loop terminates."""
+    compare with a :class:`fjm_agents.runners.closed_loop.Trajectory`. Fails if the loop terminates."""
     def run(env, policy, seed, n_steps):
         obs, info = env.reset(seed=seed)
         policy.reset()
@@ -39,7 +39,7 @@ def python_step_loop():
 
 @pytest.fixture
 def assert_simulate_equals_loop(python_step_loop):
-    """Assert that a :class:`fjm_agents.closed_loop.Trajectory` ``traj`` of ``n_steps`` steps from
+    """Assert that a :class:`fjm_agents.runners.closed_loop.Trajectory` ``traj`` of ``n_steps`` steps from
     ``seed`` did not diverge and has, bit for bit, the states, measurements and torques of
     :func:`python_step_loop` with the same env, policy and seed."""
     def check(traj, env, policy, seed, n_steps):

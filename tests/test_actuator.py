@@ -211,7 +211,7 @@ def test_simulate_equals_the_gymnasium_loop_with_slew_limit_and_lag(noise_std, a
 
     import fjm_gym  # noqa: F401  (registers FJM-v0)
     from fjm_agents import RBCFC
-    from fjm_agents.closed_loop import simulate
+    from fjm_agents.runners.closed_loop import simulate
 
     env = gym.make("FJM-v0", scenario="saturation", noise_std=noise_std, **DRIVE)
     policy = RBCFC(env, saturation="aware")
@@ -226,8 +226,8 @@ def test_run_batch_metrics_equal_simulate_with_slew_limit_and_lag():
 
     import fjm_gym  # noqa: F401  (registers FJM-v0)
     from fjm_agents import RBCFC
-    from fjm_agents.batch import Episode, run_batch
-    from fjm_agents.closed_loop import simulate
+    from fjm_agents.runners.batch import Episode, run_batch
+    from fjm_agents.runners.closed_loop import simulate
 
     config = {**DRIVE, "u_max": 5.0}
     episodes = [Episode("rbcfc", seed, config=config, controller_kwargs={"saturation": "aware"}) for seed in (0, 0)]
@@ -263,7 +263,7 @@ def test_copies_carry_the_actuator_state(how):
     import copy
     import pickle
 
-    from fjm_agents.residual_env import FJMResidualEnv
+    from fjm_agents.residual.residual_env import FJMResidualEnv
     from fjm_gym.env import FJMEnv
     from fjm_gym.vector_env import FJMVectorEnv
 

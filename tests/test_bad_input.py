@@ -416,7 +416,7 @@ def test_one_controller_on_two_envs():
     (["--sample", "20", "--max-episodes", "10"], "20 points × 4 controllers × 1 seeds = 80 episodes"),  # all four
 ])
 def test_bad_sweep_arguments(argv, message, tmp_path, capsys):
-    from fjm_agents.sweep import main
+    from fjm_agents.commands.sweep import main
 
     with pytest.raises(SystemExit) as exc:
         main([*argv, "--out", str(tmp_path / "out")])
@@ -427,7 +427,7 @@ def test_bad_sweep_arguments(argv, message, tmp_path, capsys):
 
 def test_other_entry_points_name_their_arguments():
     from fjm_agents import RBCFC, make_policy
-    from fjm_agents.closed_loop import simulate
+    from fjm_agents.runners.closed_loop import simulate
     from fjm_gym.vector_env import FJMVectorEnv
 
     with pytest.raises(ValueError, match=r"num_envs must be an integer >= 1 and <= 16384"):
@@ -454,7 +454,7 @@ def test_other_entry_points_name_their_arguments():
 # -- run_batch and the sweep's Python API: every argument checked, naming it ------------------------
 
 def _episode(**kwargs):
-    from fjm_agents.batch import Episode
+    from fjm_agents.runners.batch import Episode
 
     return Episode(**kwargs)
 
@@ -472,19 +472,19 @@ def _episode(**kwargs):
     (([],), {"record_every": None}, ValueError, "record_every must be an integer >= 0"),
     (([],), {"workers": 0}, ValueError, "workers must be None or an integer >= 1"),
     (([],), {"workers": "2"}, ValueError, "workers must be None or an integer >= 1"),
-    (([],), {"definitions": "paper"}, TypeError, "definitions must be a fjm_agents.metrics.MetricDefinitions"),
-    (([],), {"definitions": None}, TypeError, "definitions must be a fjm_agents.metrics.MetricDefinitions"),
+    (([],), {"definitions": "paper"}, TypeError, "definitions must be a fjm_agents.runners.metrics.MetricDefinitions"),
+    (([],), {"definitions": None}, TypeError, "definitions must be a fjm_agents.runners.metrics.MetricDefinitions"),
     (([],), {"progress": "yes"}, TypeError, "progress must be True, False or a function"),
 ])
 def test_bad_run_batch_arguments(args, kwargs, error, match):
-    from fjm_agents.batch import run_batch
+    from fjm_agents.runners.batch import run_batch
 
     with pytest.raises(error, match=match):
         run_batch(*args, **kwargs)
 
 
 def test_one_episode_instead_of_a_list_says_so():
-    from fjm_agents.batch import run_batch
+    from fjm_agents.runners.batch import run_batch
 
     with pytest.raises(TypeError, match=r"got one Episode: pass \[episode\]"):
         run_batch(_episode())
@@ -518,7 +518,7 @@ def test_one_episode_instead_of_a_list_says_so():
     (lambda s: s.plot_sweep([], "load_mass_ratio", "rms", "x.png", True), ValueError, "metric must be"),
 ])
 def test_bad_sweep_api_arguments(call, error, match, tmp_path, monkeypatch):
-    from fjm_agents import sweep
+    from fjm_agents.commands import sweep
 
     monkeypatch.chdir(tmp_path)
     with pytest.raises(error, match=match):
@@ -534,8 +534,8 @@ def test_bad_sweep_api_arguments(call, error, match, tmp_path, monkeypatch):
     ({"n_steps": 10**12}, r"n_steps=1000000000000, record_every=0 needs an estimated .* TiB"),  # the time-only table
 ])
 def test_run_batch_beyond_the_memory_bound_is_refused(kwargs, match):
-    from fjm_agents.batch import run_batch
-    from fjm_agents.memory import format_bytes, memory_bound
+    from fjm_agents.runners.batch import run_batch
+    from fjm_agents.common.memory import format_bytes, memory_bound
 
     with pytest.raises(ValueError, match=match) as info:
         run_batch([_episode()], **kwargs)
@@ -546,7 +546,7 @@ def test_run_batch_beyond_the_memory_bound_is_refused(kwargs, match):
 def test_the_memory_bound_is_what_the_machine_has(monkeypatch):
     import os
 
-    from fjm_agents import memory
+    from fjm_agents.common import memory
 
     physical = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     assert 0 < memory.memory_bound() <= physical
@@ -564,7 +564,7 @@ def test_the_memory_bound_is_what_the_machine_has(monkeypatch):
 
 
 def test_batch_memory_counts_what_the_batch_allocates():
-    from fjm_agents.batch import batch_memory
+    from fjm_agents.runners.batch import batch_memory
     from fjm_gym.dynamics import time_terms_width
 
     n, steps = 10, 1000
@@ -579,8 +579,9 @@ def test_batch_memory_counts_what_the_batch_allocates():
 
 
 def test_simulate_beyond_the_memory_bound_is_refused(monkeypatch):
-    from fjm_agents import RBCFC, memory
-    from fjm_agents.closed_loop import SIMULATE_BYTES_PER_STEP, simulate
+    from fjm_agents import RBCFC
+    from fjm_agents.common import memory
+    from fjm_agents.runners.closed_loop import SIMULATE_BYTES_PER_STEP, simulate
 
     env = gym.make("FJM-v0")
     monkeypatch.setattr(memory, "_bound_and_source", lambda: (2**20, "a test's bound"))

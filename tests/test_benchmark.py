@@ -10,8 +10,8 @@ import shutil
 import numpy as np
 import pytest
 
-from fjm_agents import benchmark
-from fjm_agents.benchmark import EpisodeResult, best_classic_at_or_below, equal_torque_ratios, torque_power_above
+from fjm_agents.commands import benchmark
+from fjm_agents.commands.benchmark import EpisodeResult, best_classic_at_or_below, equal_torque_ratios, torque_power_above
 
 DT = 1e-4
 
@@ -84,8 +84,8 @@ class ConstantPolicy:
 def test_learned_episodes_replay_bit_for_bit(kwargs):
     """evaluate_residual replays every FJMResidual-v0 episode through the batch simulator and
     raises unless the two trajectories agree exactly at every agent step (noise case included)."""
-    pytest.importorskip("fjm_agents.residual_env")
-    from fjm_agents.residual_env import FJMResidualEnv, RESIDUAL_MODES
+    pytest.importorskip("fjm_agents.residual.residual_env")
+    from fjm_agents.residual.residual_env import FJMResidualEnv, RESIDUAL_MODES
     import inspect
 
     if kwargs["residual"] not in RESIDUAL_MODES or any(

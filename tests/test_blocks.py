@@ -12,10 +12,10 @@ from scipy.integrate import solve_ivp
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import CBC, RBCFC
-from fjm_agents.closed_loop import simulate
-from fjm_agents.command_filter import command_filter_matrices, command_filter_step
-from fjm_agents.compensation import compensation_matrices, compensation_step
-from fjm_agents.reso import reso_decay, reso_estimate, reso_step
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.blocks.command_filter import command_filter_matrices, command_filter_step
+from fjm_agents.blocks.compensation import compensation_matrices, compensation_step
+from fjm_agents.blocks.reso import reso_decay, reso_estimate, reso_step
 from fjm_gym.params import PAPER_PARAMS
 
 H = 1e-4  # the env's control period
@@ -236,6 +236,6 @@ def test_cbc_analytic_derivatives_match_central_differences():
 
 def test_regenerating_cbc_laws_changes_nothing():
     pytest.importorskip("sympy")
-    from fjm_agents.codegen.cbc import TARGET, render
+    from fjm_agents.controllers.codegen.cbc import TARGET, render
 
-    assert render() == TARGET.read_text(), "agents/cbc_laws.py differs from `python -m fjm_agents.codegen.cbc`"
+    assert render() == TARGET.read_text(), "agents/controllers/cbc_laws.py differs from `python -m fjm_agents.controllers.codegen.cbc`"

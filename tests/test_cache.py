@@ -59,7 +59,7 @@ with warnings.catch_warnings(record=True) as caught:
         result.update(env=env.step(np.zeros(1, np.float32))[4]["state"].tolist(), packed_step=hits(packed_step))
     if SIMULATE:
         from fjm_agents import RBCFC
-        from fjm_agents.closed_loop import closed_loop_kernel, simulate
+        from fjm_agents.runners.closed_loop import closed_loop_kernel, simulate
 
         traj = simulate(RBCFC(env), env, seed=0, n_steps=1)
         result.update(simulate=traj.x[1].tolist(), simulate_derivative=period(ki["x"], float(traj.u[0])),
@@ -107,7 +107,7 @@ def test_editing_a_kernel_in_another_file_recompiles_its_callers(tmp_path):
     assert first["packed_step"][1] >= 1 and first["run_closed_loop"][1] >= 1, "nothing was compiled"
     assert first["notices"] == 1, "a compiling process must say so once on stderr"
     assert _close(first["env"], first["env_derivative"]) and _close(first["simulate"], first["simulate_derivative"])
-    cached = list(src.glob("fjm_gym/__pycache__/*.nbi")), list(src.glob("fjm_agents/__pycache__/*.nbi"))
+    cached = list(src.glob("fjm_gym/__pycache__/*.nbi")), list(src.glob("fjm_agents/**/__pycache__/*.nbi"))
     assert all(cached), "no cache index was written beside the sources"
 
     again = _probe(src, simulate=True, FJM_GYM_NOTICE_AFTER="0")  # unchanged sources: the cache, same numbers
@@ -116,7 +116,7 @@ def test_editing_a_kernel_in_another_file_recompiles_its_callers(tmp_path):
     assert again["env"] == first["env"] and again["simulate"] == first["simulate"]
 
     # Double the gravity term of the model, in dynamics.py only: the env's step (step_kernel.py)
-    # and simulate (agents/closed_loop.py) inline it from there.
+    # and simulate (agents/runners/closed_loop.py) inline it from there.
     dynamics = src / "fjm_gym" / "dynamics.py"
     text = dynamics.read_text()
     gravity = "p[P_M] * p[P_G] * p[P_L] * sin_q"
@@ -151,7 +151,7 @@ def test_fjm_compile_fills_the_cache_the_env_then_uses(tmp_path):
     cache = tmp_path / "cache"
     env = {k: v for k, v in os.environ.items() if k not in _CACHE_VARIABLES}
     env.update(PYTHONPATH=str(src), PYTHONDONTWRITEBYTECODE="1", FJM_GYM_CACHE_DIR=str(cache))
-    command = [sys.executable, "-m", "fjm_agents.compile", "--features", "fjm", "--no-progress"]
+    command = [sys.executable, "-m", "fjm_agents.commands.compile", "--features", "fjm", "--no-progress"]
     outputs = []
     for _ in range(2):
         done = subprocess.run(command, cwd=src, env=env, capture_output=True, text=True, timeout=900)

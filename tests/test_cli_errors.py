@@ -19,10 +19,10 @@ from pathlib import Path
 
 import pytest
 
-COMMANDS = {"fjm-sweep": "fjm_agents.sweep", "fjm-reproduce": "fjm_agents.reproduce",
-            "fjm-benchmark": "fjm_agents.benchmark", "fjm-tune": "fjm_agents.tune", "fjm-train": "fjm_agents.train",
+COMMANDS = {"fjm-sweep": "fjm_agents.commands.sweep", "fjm-reproduce": "fjm_agents.commands.reproduce",
+            "fjm-benchmark": "fjm_agents.commands.benchmark", "fjm-tune": "fjm_agents.commands.tune", "fjm-train": "fjm_agents.commands.train",
             # the reports behind the hardware page (python -m ...)
-            "encoder_report": "fjm_agents.encoder_report", "saturation_report": "fjm_agents.saturation_report"}
+            "encoder_report": "fjm_agents.commands.encoder_report", "saturation_report": "fjm_agents.commands.saturation_report"}
 
 #: Valid arguments of a short run of each command (the case's own arguments come after them).
 BASE = {
@@ -49,7 +49,8 @@ class WorkStarted(AssertionError):
 @pytest.fixture(autouse=True)
 def no_work(monkeypatch):
     """Any episode, study or training run started fails the test."""
-    from fjm_agents import batch, benchmark, closed_loop, reproduce, sweep, train, tune
+    from fjm_agents.runners import batch, closed_loop
+    from fjm_agents.commands import benchmark, reproduce, sweep, train, tune
 
     def started(*args, **kwargs):
         raise WorkStarted("the command started working before it refused its arguments")
@@ -127,7 +128,7 @@ def test_an_immutable_output_folder_is_found_before_any_work(command, flag, immu
 
 
 def test_a_good_output_folder_is_checked_and_left_as_it_was(tmp_path):
-    from fjm_agents._cli import folder_problem
+    from fjm_agents.common._cli import folder_problem
 
     assert folder_problem(tmp_path / "new" / "deeper") is None
     assert list(tmp_path.iterdir()) == []  # made to check, removed again
@@ -241,7 +242,7 @@ def test_a_run_beyond_the_memory_bound_is_refused_naming_its_flags(command, argv
 
 
 def test_reproduce_checks_its_recordings_against_the_memory_bound(monkeypatch, tmp_path, capsys):
-    from fjm_agents import memory
+    from fjm_agents.common import memory
 
     # --duration is within MAX_STEPS; on a machine of 100 MiB its recordings would not fit
     monkeypatch.setattr(memory, "_bound_and_source", lambda: (100 * 2**20, "a small machine"))
@@ -266,7 +267,7 @@ def test_a_storage_that_cannot_be_opened_is_one_line_naming_it(url, what, tmp_pa
 
 def test_a_read_only_storage_is_found_by_writing(immutable, capsys):
     pytest.importorskip("optuna")
-    from fjm_agents.tune import open_storage
+    from fjm_agents.commands.tune import open_storage
 
     url = f"sqlite:///{immutable / 'tune.db'}"  # a new database in a folder that cannot be written
     line = refused("fjm-tune", [*BASE["fjm-tune"], "--no-preset", "--storage", url], capsys)
@@ -297,7 +298,7 @@ def test_a_run_that_writes_no_preset_does_not_check_its_folder(flag):
     # no preset is written, so a folder that could not take one does not stop the run
     pytest.importorskip("optuna")
     with pytest.raises(WorkStarted):
-        importlib.import_module("fjm_agents.tune").main([*BASE["fjm-tune"], flag, "--preset-dir", "/proc/fjm-gym"])
+        importlib.import_module("fjm_agents.commands.tune").main([*BASE["fjm-tune"], flag, "--preset-dir", "/proc/fjm-gym"])
 
 
 # -- fjm-benchmark: manifest entries named with what is wrong ---------------------------------------------

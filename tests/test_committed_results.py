@@ -63,8 +63,8 @@ RESULT_SETS = (
     ResultSet("docs/benchmark", ("fjm-benchmark", "--out", "docs/benchmark")),
     ResultSet("docs/sweep", ("fjm-sweep", "--load-mass", "0.5,0.75,0.9,1,1.25,1.5,2",
                              "--controllers", "rbcfc,cbc,afcfc,ladrc", "--seeds", "3", "--out", "docs/sweep")),
-    ResultSet("docs/hardware/encoders", ("python", "-m", "fjm_agents.encoder_report", "--out", "docs/hardware/encoders")),
-    ResultSet("docs/hardware/saturation", ("python", "-m", "fjm_agents.saturation_report",
+    ResultSet("docs/hardware/encoders", ("python", "-m", "fjm_agents.commands.encoder_report", "--out", "docs/hardware/encoders")),
+    ResultSet("docs/hardware/saturation", ("python", "-m", "fjm_agents.commands.saturation_report",
                                            "--out", "docs/hardware/saturation"), timings=("speed.md",)),
 )
 

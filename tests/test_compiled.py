@@ -5,7 +5,7 @@ the same arguments in the same order (the only sharing is of values that are rec
 identical inputs), and a tolerance would not even be safe here — the torque is rounded to a
 float32 action, so a difference in the last bit of a controller output can flip a rounding and
 grow to 1e-3 N·m. The metrics are computed online (a running sum) where
-:func:`fjm_agents.metrics.tracking_metrics` uses numpy's pairwise sum; they agree to rounding.
+:func:`fjm_agents.runners.metrics.tracking_metrics` uses numpy's pairwise sum; they agree to rounding.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import pytest
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import make_policy
-from fjm_agents.batch import METRICS, Episode, episode_grid, run_batch
-from fjm_agents.closed_loop import simulate
-from fjm_agents.metrics import tracking_metrics
-from fjm_agents.sampling import ModelMismatchWarning
+from fjm_agents.runners.batch import METRICS, Episode, episode_grid, run_batch
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.runners.metrics import tracking_metrics
+from fjm_agents.controllers.sampling import ModelMismatchWarning
 
 
 def gym_loop(ep: Episode, n: int) -> dict[str, np.ndarray]:

@@ -21,12 +21,12 @@ import pytest
 
 import fjm_gym  # noqa: F401  (registers the envs)
 from fjm_agents import AFCFC, CBC, RBCFC
-from fjm_agents.batch import Episode, run_batch
-from fjm_agents.closed_loop import simulate
-from fjm_agents.policy import EnvMismatchWarning
-from fjm_agents.residual_env import FJMResidualEnv
-from fjm_agents.residual_vector_env import FJMResidualVectorEnv
-from fjm_agents.sampling import ModelMismatchWarning, SamplingWarning, sampled_spectral_radius, true_plant_radius
+from fjm_agents.runners.batch import Episode, run_batch
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.controllers.policy import EnvMismatchWarning
+from fjm_agents.residual.residual_env import FJMResidualEnv
+from fjm_agents.residual.residual_vector_env import FJMResidualVectorEnv
+from fjm_agents.controllers.sampling import ModelMismatchWarning, SamplingWarning, sampled_spectral_radius, true_plant_radius
 from fjm_gym.params import PAPER_PARAMS as P
 from fjm_gym.scenarios import SCENARIOS
 
@@ -178,7 +178,7 @@ def test_env_check_is_checked():
 
 
 # -- the nominal model ------------------------------------------------------------------------------
-@pytest.mark.filterwarnings("ignore::fjm_agents.sampling.ModelMismatchWarning")  # K x0.01 is beyond the gains too
+@pytest.mark.filterwarnings("ignore::fjm_agents.controllers.sampling.ModelMismatchWarning")  # K x0.01 is beyond the gains too
 def test_a_nominal_model_not_asked_for_is_warned_of():
     soft = gym.make("FJM-v0", params=P.replace(K=0.05))  # nominal_params follow params: K = 0.05
     with pytest.warns(EnvMismatchWarning, match=r"RBCFC's nominal model \(the paper's: it was built without an env\) "
@@ -209,7 +209,7 @@ def test_the_true_plant_radius_is_the_sampling_checks_for_the_nominal_plant():
 
 def test_the_fast_zero_order_hold_is_scipys():
     # to rounding: both scale and square, the stiff plant (19 squarings) to 1e-9 of its entries
-    from fjm_agents.sampling import _plant_zoh, _plant_zoh_series
+    from fjm_agents.controllers.sampling import _plant_zoh, _plant_zoh_series
 
     for p, dt, tol in ((P, 1e-4, 1e-12), (P.replace(K=5e5), 1e-4, 1e-8), (P.replace(K=0.05, J=1e-3), 1e-2, 1e-12),
                        (P, 1.0, 1e-10)):
@@ -273,7 +273,7 @@ def test_a_controller_built_from_its_env_passes_everywhere(scenario):
 def test_a_sweep_warns_once_for_the_points_beyond_the_gains(tmp_path):
     # fjm-sweep --stiffness 0.01: the paper's model on purpose; the pre-run check of the
     # controllers (one control step) does not warn a second time
-    from fjm_agents.sweep import main
+    from fjm_agents.commands.sweep import main
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -1,4 +1,4 @@
-"""The controller layer's records (fjm_agents.records, fjm_agents.registry): each controller's own
+"""The controller layer's records (fjm_agents.controllers.records, fjm_agents.controllers.registry): each controller's own
 state and constants, the records built on them, and what the controllers write into them."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import pytest
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import AFCFC, CBC, RBCFC, POLICIES, make_policy
-from fjm_agents import records
-from fjm_agents.records import SIGNALS, SIGNALS_DTYPE, ControllerRecords, copy_records
-from fjm_agents.registry import NONE, REGISTRY, ControllerSpec, controller_names, register, spec_by_id, spec_of
+from fjm_agents.controllers import records
+from fjm_agents.controllers.records import SIGNALS, SIGNALS_DTYPE, ControllerRecords, copy_records
+from fjm_agents.controllers.registry import NONE, REGISTRY, ControllerSpec, controller_names, register, spec_by_id, spec_of
 
 SPECS = [REGISTRY[name] for name in REGISTRY]
 

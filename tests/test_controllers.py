@@ -12,11 +12,11 @@ import pytest
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import AFCFC, CBC, RBCFC, make_policy
-from fjm_agents.closed_loop import simulate
-from fjm_agents.metrics import TABLE1, tracking_metrics
-from fjm_agents.reproduce import opposite_w1
-from fjm_agents.sampling import ModelMismatchWarning
-from fjm_agents.signals import SIGNALS
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.runners.metrics import TABLE1, tracking_metrics
+from fjm_agents.commands.reproduce import opposite_w1
+from fjm_agents.controllers.sampling import ModelMismatchWarning
+from fjm_agents.controllers.signals import SIGNALS
 from fjm_gym.disturbances import PAPER_DISTURBANCE
 from fjm_gym.params import PAPER_PARAMS
 

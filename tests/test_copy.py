@@ -19,7 +19,7 @@ import pytest
 import fjm_gym  # noqa: F401  (registers the envs)
 from fjm_agents import AFCFC, CBC, RBCFC
 from fjm_gym.env import FJMEnv
-from fjm_agents.residual_env import FJMResidualEnv
+from fjm_agents.residual.residual_env import FJMResidualEnv
 from fjm_gym.vector_env import FJMVectorEnv
 
 COPIERS = {

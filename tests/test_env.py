@@ -128,10 +128,10 @@ def test_different_seeds_identical_where_nothing_is_random(scenario):
 
 
 def test_simulate_equals_the_python_step_loop_bit_for_bit(assert_simulate_equals_loop):
-    """fjm_agents.closed_loop.simulate runs the same kernels as env.step; its states must equal a
+    """fjm_agents.runners.closed_loop.simulate runs the same kernels as env.step; its states must equal a
     Python loop of RBCFC.predict/env.step exactly, with and without measurement noise."""
     from fjm_agents import RBCFC
-    from fjm_agents.closed_loop import simulate
+    from fjm_agents.runners.closed_loop import simulate
 
     for scenario in ("paper", "paper-noise"):
         env = gym.make("FJM-v0", scenario=scenario)

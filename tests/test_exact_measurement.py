@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fjm_agents import RBCFC
-from fjm_agents.closed_loop import simulate
+from fjm_agents.runners.closed_loop import simulate
 from fjm_gym._jit import njit
 from fjm_gym.env import FJMEnv
 from fjm_gym.records import MEASUREMENT, TRUE_VALUES

@@ -53,7 +53,7 @@ def test_evaluate_classic_equals_the_batch_simulator(tmp_path):
     batch simulator's trajectory of the same episode: −min(e1², π²) per step, rounded to float32
     as SB3's DummyVecEnv stores rewards, summed in order in float64 as evaluate_policy does. The
     trajectories are bit for bit equal, so the returns are equal exactly."""
-    from fjm_agents.batch import Episode, run_batch
+    from fjm_agents.runners.batch import Episode, run_batch
 
     out = run_example("evaluate_classic.py", tmp_path)
     printed = dict(re.findall(rf"^(RBCFC|CBC|AFCFC): mean return {NUMBER} ", out, re.M))
@@ -172,7 +172,7 @@ def test_zoo_eval_env_kwargs_repeat_the_files_env_kwargs():
         key, value = arg.split(":", 1)
         given[key] = ast.literal_eval(value)  # the Zoo's StoreDict eval()s them; these are literals
     assert given == hyperparams["env_kwargs"]
-    assert hyperparams["callback"] == [{"fjm_agents.residual_init.ZeroLastLayerCallback": {"verbose": 1}}]
+    assert hyperparams["callback"] == [{"fjm_agents.residual.residual_init.ZeroLastLayerCallback": {"verbose": 1}}]
 
 
 def test_zoo_trains_from_the_base_with_the_training_configuration(tmp_path):

@@ -10,8 +10,8 @@ import pytest
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import RBCFC, make_policy
-from fjm_agents.closed_loop import simulate
-from fjm_agents.sampling import sampling_limit
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.controllers.sampling import sampling_limit
 
 SLOW_SINE = {"kind": "sine", "amplitude": 0.5, "frequency": 0.5}
 

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import fjm_gym  # noqa: F401  (registers the envs)
-from fjm_agents.residual_env import FJMResidualEnv
-from fjm_agents.residual_vector_env import FJMResidualVectorEnv
+from fjm_agents.residual.residual_env import FJMResidualEnv
+from fjm_agents.residual.residual_vector_env import FJMResidualVectorEnv
 from fjm_gym.env import FJMEnv
 from fjm_gym.params import PAPER_PARAMS as P
 from fjm_gym.scenarios import MAX_STEP_OMEGA, MAX_SUBSTEPS, RK4_STABILITY_BOUND, make_config

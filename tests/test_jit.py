@@ -71,19 +71,19 @@ def test_a_template_refuses_to_compile_and_its_specialisations_run_their_own_ste
 def test_each_controllers_runner_reaches_its_own_sources_alone():
     # the stamp of a specialised runner (fjm_gym._cache) covers what it compiles, so an edit of
     # one controller recompiles that controller's loops only
-    from fjm_agents.closed_loop import closed_loop_kernel
-    from fjm_agents.residual_kernel import agent_step_for
+    from fjm_agents.runners.closed_loop import closed_loop_kernel
+    from fjm_agents.residual.residual_kernel import agent_step_for
 
     def reached(kernel):
         return {p.relative_to(ROOT).as_posix() for p in kernel.py_func.__fjm_reaches__ if p.is_relative_to(ROOT)}
 
-    controllers = {"rbcfc": "agents/rbcfc.py", "cbc": "agents/cbc.py", "afcfc": "agents/afcfc.py"}
+    controllers = {"rbcfc": "agents/controllers/rbcfc.py", "cbc": "agents/controllers/cbc.py", "afcfc": "agents/controllers/afcfc.py"}
     for kind, own in controllers.items():
         for kernel in (closed_loop_kernel(kind), agent_step_for(kind)):
             files = reached(kernel)
-            assert own in files and "fjm_gym/dynamics.py" in files and "agents/closed_loop_step.py" in files
-            # the AFCFC builds on the RBCFC's filter blocks (agents/rbcfc.py); nothing reaches the CBC but itself
-            others = {f for k, f in controllers.items() if k != kind} - ({"agents/rbcfc.py"} if kind == "afcfc" else set())
+            assert own in files and "fjm_gym/dynamics.py" in files and "agents/runners/closed_loop_step.py" in files
+            # the AFCFC builds on the RBCFC's filter blocks (agents/controllers/rbcfc.py); nothing reaches the CBC but itself
+            others = {f for k, f in controllers.items() if k != kind} - ({"agents/controllers/rbcfc.py"} if kind == "afcfc" else set())
             assert not files & others, (kind, sorted(files & others))
 
 

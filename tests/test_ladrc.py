@@ -1,4 +1,4 @@
-"""LADRC (fjm_agents.ladrc): its observer as designed, its loop on the paper's plant, and the house it
+"""LADRC (fjm_agents.controllers.ladrc): its observer as designed, its loop on the paper's plant, and the house it
 was added to: one module and one registration, and every tool knows it."""
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from scipy.special import comb
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import LADRC, POLICIES, make_policy
-from fjm_agents.closed_loop import simulate
-from fjm_agents.observers import chain_matrices, eso_gain
-from fjm_agents.registry import controller_names, spec_of
-from fjm_agents.sampling import sampling_limit
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.blocks.observers import chain_matrices, eso_gain
+from fjm_agents.controllers.registry import controller_names, spec_of
+from fjm_agents.controllers.sampling import sampling_limit
 
 
 def test_the_observers_error_has_all_five_poles_at_the_bandwidth():
@@ -81,10 +81,10 @@ def test_its_sampling_limit_is_found_and_the_default_is_within_it():
 
 
 def test_one_module_and_one_registration_make_every_tool_know_it():
-    import fjm_agents.compile as compile_command
-    import fjm_agents.residual_env as residual_env
-    import fjm_agents.sweep as sweep
-    import fjm_agents.tune as tune
+    import fjm_agents.commands.compile as compile_command
+    import fjm_agents.residual.residual_env as residual_env
+    import fjm_agents.commands.sweep as sweep
+    import fjm_agents.commands.tune as tune
 
     spec = spec_of("ladrc")
     assert spec.policy is LADRC and POLICIES["ladrc"] is LADRC and isinstance(make_policy("ladrc"), LADRC)

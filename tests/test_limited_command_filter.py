@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from fjm_agents.command_filter import command_filter_matrices, command_filter_step
-from fjm_agents.limited_command_filter import (
+from fjm_agents.blocks.command_filter import command_filter_matrices, command_filter_step
+from fjm_agents.blocks.limited_command_filter import (
     LCF_SIZE,
     limited_command_filter_matrices,
     limited_command_filter_step,

@@ -1,4 +1,4 @@
-"""The output-feedback observers (fjm_agents.observers) against their theory."""
+"""The output-feedback observers (fjm_agents.blocks.observers) against their theory."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from fjm_agents.observers import (
+from fjm_agents.blocks.observers import (
     OBS_C_SIZE, chain_correct, chain_matrices, chain_predict, error_matrix, eso_gain, fjm_observer_constants,
     fjm_observer_correct, fjm_observer_predict, kalman_design, random_walk_covariance,
 )
@@ -149,7 +149,7 @@ def test_kalman_design_is_the_same_to_the_bit_with_other_blas_kernels():
     design must not depend on the machine's BLAS. Two subprocesses with OpenBLAS forced to two
     kernel families (scipy's DARE solver gave gains 2.3e-8 apart between these two) print the
     designs' bits."""
-    script = ("from fjm_agents.observers import kalman_design\n"
+    script = ("from fjm_agents.blocks.observers import kalman_design\n"
               f"for q, r in {_DESIGNS!r}:\n"
               f"    k = kalman_design({DT!r}, q, r)\n"
               "    print(*(v.hex() for v in (*k.gain, *k.prior.ravel())))\n")
@@ -235,8 +235,8 @@ def test_bad_input_names_the_argument(call, name):
 def _encoder_run(n_steps=50_000, **kwargs):
     import gymnasium as gym
 
-    from fjm_agents.closed_loop import simulate
-    from fjm_agents.rbcfc import RBCFC
+    from fjm_agents.runners.closed_loop import simulate
+    from fjm_agents.controllers.rbcfc import RBCFC
 
     env = gym.make("FJM-v0", measure="encoders")
     pol = RBCFC(env, observer="eso", **kwargs)
@@ -270,8 +270,8 @@ def test_rbcfc_with_an_observer_is_the_same_in_simulate_and_in_the_gymnasium_loo
 
     import gymnasium as gym
 
-    from fjm_agents.closed_loop import simulate
-    from fjm_agents.rbcfc import RBCFC
+    from fjm_agents.runners.closed_loop import simulate
+    from fjm_agents.controllers.rbcfc import RBCFC
 
     env = gym.make("FJM-v0", measure="encoders", link_encoder_counts=2**17, motor_encoder_counts=2**13,
                    noise_std=1e-4)
@@ -302,8 +302,8 @@ def test_observer_options_survive_a_rebuild_and_the_sampled_loop_is_stable():
 
     import gymnasium as gym
 
-    from fjm_agents.rbcfc import RBCFC
-    from fjm_agents.sampling import sampled_spectral_radius
+    from fjm_agents.controllers.rbcfc import RBCFC
+    from fjm_agents.controllers.sampling import sampled_spectral_radius
 
     env = gym.make("FJM-v0", scenario="hardware")
     with warnings.catch_warnings():
@@ -316,14 +316,14 @@ def test_observer_options_survive_a_rebuild_and_the_sampled_loop_is_stable():
 
 
 def test_design_goals_on_the_paper_scenario_with_encoders():
-    """The design targets (``fjm_agents.encoder_report.GOALS``) that the default Kalman RBCFC meets
+    """The design targets (``fjm_agents.commands.encoder_report.GOALS``) that the default Kalman RBCFC meets
     (paper scenario, paper gains, 10 s): 17/13 bits: steady max ≤ 3e-4 rad, RMS torque ≤ 2.5 N·m (the goal's 2 N·m: see below), and the
     RMS error of the full-state RBCFC (1.32e-4 rad; the stated 1.3e-4 is missed by 1.5 %) within 5 %;
     14/11 bits: RMS e1 ≤ 4e-4 rad at RMS torque ≤ 5 N·m. (docs/hardware.md, "Encoders and observers".)"""
     import gymnasium as gym
 
-    from fjm_agents.closed_loop import simulate
-    from fjm_agents.rbcfc import RBCFC
+    from fjm_agents.runners.closed_loop import simulate
+    from fjm_agents.controllers.rbcfc import RBCFC
 
     def run(**kwargs):
         env = gym.make("FJM-v0", **kwargs)

@@ -53,8 +53,8 @@ def test_the_core_runs_without_any_extra():
         from gymnasium.utils.env_checker import check_env
         import fjm_gym, fjm_agents
         from fjm_agents import AFCFC, CBC, RBCFC
-        from fjm_agents.closed_loop import simulate
-        from fjm_agents.batch import Episode, run_batch
+        from fjm_agents.runners.closed_loop import simulate
+        from fjm_agents.runners.batch import Episode, run_batch
 
         env = gym.make("FJM-v0")
         check_env(env.unwrapped, skip_render_check=True)  # the render check opens pygame (the render extra)
@@ -86,14 +86,14 @@ def test_the_blocker_does_block():
 
 
 @pytest.mark.parametrize("extra, code", [
-    ("train", "import fjm_agents.residual_init"),
-    ("train", "from fjm_agents.benchmark import load_shipped; load_shipped()"),
-    ("plots", "from fjm_agents.plots import _pyplot; _pyplot()"),
+    ("train", "import fjm_agents.residual.residual_init"),
+    ("train", "from fjm_agents.commands.benchmark import load_shipped; load_shipped()"),
+    ("plots", "from fjm_agents.commands.plots import _pyplot; _pyplot()"),
     ("render", "import gymnasium as gym, fjm_gym; e = gym.make('FJM-v0', render_mode='rgb_array'); e.reset(seed=0); "
                "e.render()"),
     ("video", "import gymnasium as gym, fjm_gym; from fjm_gym.wrappers import SimTimeRecordVideo; "
               "SimTimeRecordVideo(gym.make('FJM-v0', render_mode='rgb_array'), 'unused')"),
-    ("tune", "from fjm_agents.tune import _import_optuna; _import_optuna()"),
+    ("tune", "from fjm_agents.commands.tune import _import_optuna; _import_optuna()"),
 ])
 def test_a_missing_extra_names_itself_and_the_pip_command(extra, code):
     out = _python(code)
@@ -119,13 +119,13 @@ def test_the_install_hint_names_every_missing_extra_once():
 
 #: Each command with the arguments of a run that needs an extra, and the extras it must name.
 _COMMANDS_NEEDING_EXTRAS = [
-    ("fjm-train", "fjm_agents.train", [], ["train"]),
-    ("fjm-benchmark", "fjm_agents.benchmark", [], ["plots", "train"]),  # every missing extra at once
-    ("fjm-benchmark", "fjm_agents.benchmark", ["--no-plots"], ["train"]),
-    ("fjm-benchmark", "fjm_agents.benchmark", ["--no-learned"], ["plots"]),
-    ("fjm-reproduce", "fjm_agents.reproduce", [], ["plots"]),
-    ("fjm-sweep", "fjm_agents.sweep", ["--duration", "0.01", "--controllers", "rbcfc"], ["plots"]),
-    ("fjm-tune", "fjm_agents.tune", ["--no-preset"], ["tune"]),
+    ("fjm-train", "fjm_agents.commands.train", [], ["train"]),
+    ("fjm-benchmark", "fjm_agents.commands.benchmark", [], ["plots", "train"]),  # every missing extra at once
+    ("fjm-benchmark", "fjm_agents.commands.benchmark", ["--no-plots"], ["train"]),
+    ("fjm-benchmark", "fjm_agents.commands.benchmark", ["--no-learned"], ["plots"]),
+    ("fjm-reproduce", "fjm_agents.commands.reproduce", [], ["plots"]),
+    ("fjm-sweep", "fjm_agents.commands.sweep", ["--duration", "0.01", "--controllers", "rbcfc"], ["plots"]),
+    ("fjm-tune", "fjm_agents.commands.tune", ["--no-preset"], ["tune"]),
 ]
 
 
@@ -172,7 +172,7 @@ def test_every_command_prints_its_help_without_the_extras():
 
 def test_a_command_that_needs_an_extra_says_so_before_any_work(tmp_path):
     out = _python(f"""
-        from fjm_agents.sweep import main
+        from fjm_agents.commands.sweep import main
         main(["--duration", "0.01", "--controllers", "rbcfc", "--out", {str(tmp_path / "sweep")!r}])
     """)
     assert "needs the 'plots' extra" in out.stderr.strip().splitlines()[-1], out.stderr[-3000:]
@@ -244,10 +244,10 @@ def test_the_wheel_installs_two_packages_typed_with_their_data(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {"fjm_gym", "fjm_agents"}  # no top-level agents, no train.py
-    assert {"fjm_gym/py.typed", "fjm_agents/py.typed", "fjm_agents/train.py", "fjm_agents/residual_init.py",
+    assert {"fjm_gym/py.typed", "fjm_agents/py.typed", "fjm_agents/commands/train.py", "fjm_agents/residual/residual_init.py",
             "fjm_gym/_extras.py", "fjm_gym/wrappers.py"} <= set(names)
     assert any(n.startswith("fjm_agents/policies/") and n.endswith(".zip") for n in names)
-    assert any(n.startswith("fjm_agents/presets/") and n.endswith(".json") for n in names)
+    assert any(n.startswith("fjm_agents/controllers/presets/") and n.endswith(".json") for n in names)
 
 
 def test_the_wheel_has_a_light_core_the_extras_and_fjm_train(wheel):
@@ -266,19 +266,19 @@ def test_the_wheel_has_a_light_core_the_extras_and_fjm_train(wheel):
             wanted = {"pygame": "pygame_ce", "mkdocstrings": "mkdocstrings"}.get(module, module)
             assert wanted in listed or "fjm_gym[" in listed, (extra, module, listed)
     entry_points = zf.read(info.replace("METADATA", "entry_points.txt")).decode()
-    assert "fjm-train = fjm_agents.train:main" in entry_points
+    assert "fjm-train = fjm_agents.commands.train:main" in entry_points
 
 
 def test_train_py_is_the_program_of_fjm_train():
-    import fjm_agents.train
+    import fjm_agents.commands.train
 
     script = subprocess.run([sys.executable, "train.py", "--help"], cwd=ROOT, capture_output=True, text=True)
     # fjm-train's entry point (the wheel's entry_points.txt, checked above), under the same program name:
-    command = _python("import sys; sys.argv = ['train.py', '--help']; from fjm_agents.train import main; main()",
+    command = _python("import sys; sys.argv = ['train.py', '--help']; from fjm_agents.commands.train import main; main()",
                       block=False)
     assert script.returncode == command.returncode == 0, script.stderr + command.stderr
     assert script.stdout == command.stdout and "--episode-seconds" in script.stdout
-    assert fjm_agents.train.__doc__.strip().splitlines()[0] in script.stdout
+    assert fjm_agents.commands.train.__doc__.strip().splitlines()[0] in script.stdout
     # Importing the wrapper (as tests or tools may) runs nothing.
     imported = _python("import runpy; runpy.run_path('train.py', run_name='train')", block=False)
     assert imported.returncode == 0 and imported.stdout == "", imported.stderr
@@ -299,7 +299,7 @@ def _episode(env, seed: int) -> tuple[np.ndarray, np.ndarray, int]:
 
 
 def test_the_training_id_is_what_fjm_train_builds_by_default():
-    from fjm_agents.train import env_kwargs, parse_args
+    from fjm_agents.commands.train import env_kwargs, parse_args
 
     built = env_kwargs(parse_args([]))
     registered = gym.make("FJMResidualTrain-v0")

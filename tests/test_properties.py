@@ -27,10 +27,10 @@ from hypothesis import strategies as st
 
 import fjm_gym  # noqa: F401
 from fjm_agents import POLICIES
-from fjm_agents.policy import ControllerDivergedError
-from fjm_agents.registry import spec_of
+from fjm_agents.controllers.policy import ControllerDivergedError
+from fjm_agents.controllers.registry import spec_of
 from fjm_gym.env import FJMEnv
-from fjm_agents.residual_env import FJMResidualEnv
+from fjm_agents.residual.residual_env import FJMResidualEnv
 from fjm_gym.scenarios import SCENARIOS
 from fjm_gym.vector_env import FJMVectorEnv
 

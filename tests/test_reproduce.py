@@ -1,4 +1,4 @@
-"""The reproduction command ``fjm-reproduce`` (agents/reproduce.py): its outputs and options."""
+"""The reproduction command ``fjm-reproduce`` (agents/commands/reproduce.py): its outputs and options."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from fjm_agents.metrics import TABLE1
-from fjm_agents.plots import FIGURE_FILES, envelope
-from fjm_agents.reproduce import KEPT, opposite_w1, reproduce
+from fjm_agents.runners.metrics import TABLE1
+from fjm_agents.commands.plots import FIGURE_FILES, envelope
+from fjm_agents.commands.reproduce import KEPT, opposite_w1, reproduce
 from fjm_gym.disturbances import PAPER_DISTURBANCE
 
 #: Signals each controller computes (the ones it leaves at zero are not saved).
@@ -110,6 +110,6 @@ def test_bad_arguments(argv, tmp_path):
 
 
 def test_module_entry_point_help():
-    done = subprocess.run([sys.executable, "-m", "fjm_agents.reproduce", "--help"], capture_output=True, text=True,
+    done = subprocess.run([sys.executable, "-m", "fjm_agents.commands.reproduce", "--help"], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0 and "--out" in done.stdout and "--duration" in done.stdout

@@ -16,11 +16,11 @@ import pytest
 
 import fjm_gym  # noqa: F401
 from fjm_agents import RBCFC
-from fjm_agents.closed_loop import simulate
-from fjm_agents.training_run import list_checkpoints
-from fjm_agents.residual_env import FJMResidualEnv
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.residual.training_run import list_checkpoints
+from fjm_agents.residual.residual_env import FJMResidualEnv
 
-from fjm_agents import train  # the program of fjm-train and of the repository's train.py
+from fjm_agents.commands import train  # the program of fjm-train and of the repository's train.py
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -155,7 +155,7 @@ def test_interrupt_and_resume_continue_from_the_saved_step(tmp_path):
 
 
 def test_shipped_policy_loads_and_runs_an_episode():
-    from fjm_agents.benchmark import POLICY_DIR, load_shipped
+    from fjm_agents.commands.benchmark import POLICY_DIR, load_shipped
 
     manifest = json.loads((POLICY_DIR / "manifest.json").read_text())
     assert any(p["kind"] == "residual" for p in manifest["policies"])

@@ -10,7 +10,7 @@ from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 import fjm_gym  # noqa: F401
-from fjm_agents.residual_init import ZeroLastLayerCallback, output_layers, zero_last_layer
+from fjm_agents.residual.residual_init import ZeroLastLayerCallback, output_layers, zero_last_layer
 
 
 def _algorithms():

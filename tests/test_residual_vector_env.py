@@ -14,7 +14,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from test_vector_env import assert_same_episodes, assert_same_step
 
 import fjm_gym  # noqa: F401  (registers the envs)
-from fjm_agents.residual_vector_env import FJMResidualVectorEnv
+from fjm_agents.residual.residual_vector_env import FJMResidualVectorEnv
 
 
 def make_pair(env_id: str, n: int, max_steps: int, **kwargs):
@@ -97,8 +97,8 @@ def test_reward_relative_to_the_base_equals_the_single_env(parallel):
 
 def test_records_match_the_env():
     """The vector env's records mirror FJMResidual-v0's observation and step info."""
-    from fjm_agents.records import RESIDUAL_OBSERVATION_SIZE, RESIDUAL_VECTOR_INFO_DTYPE
-    from fjm_agents.residual_env import OBSERVATION_NAMES
+    from fjm_agents.controllers.records import RESIDUAL_OBSERVATION_SIZE, RESIDUAL_VECTOR_INFO_DTYPE
+    from fjm_agents.residual.residual_env import OBSERVATION_NAMES
 
     assert RESIDUAL_OBSERVATION_SIZE == len(OBSERVATION_NAMES)
     env = gym.make("FJMResidual-v0")
@@ -111,10 +111,10 @@ def test_episode_and_constants_records_nest_the_layers_records():
     """One episode record holds the base controller's state and the plant layer's records by name,
     the constants record the base's constants and the sensor; every field documented; the vector
     env's copy after a reset is the single env's episode record, byte for byte."""
-    from fjm_agents import records
+    from fjm_agents.controllers import records
     from fjm_gym.records import ACTUATOR, MEASUREMENT, PLANT, SENSOR, TRUE_VALUES
 
-    from fjm_agents.registry import spec_of
+    from fjm_agents.controllers.registry import spec_of
 
     r = spec_of("rbcfc").records  # the default base's
     for table in (r.residual_constants_fields, r.residual_episode_fields, records.RESIDUAL_VECTOR_INFO_FIELDS):
@@ -210,7 +210,7 @@ def test_sb3_vec_env_equals_dummy_vec_env(env_id, kwargs, max_steps):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from fjm_agents.sb3_vec_env import SB3VecEnv
+    from fjm_agents.residual.sb3_vec_env import SB3VecEnv
 
     n = 3
     native = SB3VecEnv(gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
@@ -244,7 +244,7 @@ def test_ppo_on_sb3_vec_env_learns_as_on_dummy_vec_env():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from fjm_agents.sb3_vec_env import SB3VecEnv
+    from fjm_agents.residual.sb3_vec_env import SB3VecEnv
 
     n, max_steps = 4, 15
 

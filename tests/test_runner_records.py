@@ -1,5 +1,5 @@
-"""The episode runner's named inputs (fjm_agents.records: RUN_SETTINGS_DTYPE, a controller's
-closed-loop record, METRICS_DTYPE, Recording) and a direct call of fjm_agents.closed_loop.run_closed_loop."""
+"""The episode runner's named inputs (fjm_agents.controllers.records: RUN_SETTINGS_DTYPE, a controller's
+closed-loop record, METRICS_DTYPE, Recording) and a direct call of fjm_agents.runners.closed_loop.run_closed_loop."""
 
 from __future__ import annotations
 
@@ -11,15 +11,15 @@ import pytest
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
 from fjm_agents import RBCFC
-from fjm_agents import records
-from fjm_agents.batch import Episode, run_batch
-from fjm_agents.closed_loop import METRICS, new_work, run_closed_loop, run_settings, simulate
-from fjm_agents.registry import spec_of
-from fjm_agents.metrics import PAPER_DEFINITIONS
-from fjm_agents.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, Recording, new_signals
+from fjm_agents.controllers import records
+from fjm_agents.runners.batch import Episode, run_batch
+from fjm_agents.runners.closed_loop import METRICS, new_work, run_closed_loop, run_settings, simulate
+from fjm_agents.controllers.registry import spec_of
+from fjm_agents.runners.metrics import PAPER_DEFINITIONS
+from fjm_agents.controllers.records import METRICS_DTYPE, RUN_SETTINGS_DTYPE, Recording, new_signals
 
 new_closed_loop = spec_of("rbcfc").records.new_closed_loop
-from fjm_agents.residual_channels import CHANNEL_K1_SCALE, CHANNEL_NONE
+from fjm_agents.runners.residual_channels import CHANNEL_K1_SCALE, CHANNEL_NONE
 
 
 @pytest.mark.parametrize("dtype, table", [(RUN_SETTINGS_DTYPE, records.RUN_SETTINGS_FIELDS),
@@ -169,7 +169,7 @@ def test_the_runner_and_fjmresidual_v0_fill_the_same_closed_loop_record():
     steps of FJMResidual-v0 at zero action leave the same bytes in every field of the record
     (the controller's state and signals, the plant, the actuator, the true values, the last
     measurement, the state and its state parts), and the state parts are those at the state."""
-    from fjm_agents.residual_env import FJMResidualEnv
+    from fjm_agents.residual.residual_env import FJMResidualEnv
     from fjm_gym.disturbances import disturbance_state_part
 
     n = 600

@@ -1,4 +1,4 @@
-"""The controllers' sampling limit (fjm_agents.sampling) and what happens beyond it: a warning at
+"""The controllers' sampling limit (fjm_agents.controllers.sampling) and what happens beyond it: a warning at
 construction, and one clear outcome when a controller's own state diverges."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import pytest
 
 import fjm_gym  # noqa: F401
 from fjm_agents import AFCFC, CBC, RBCFC
-from fjm_agents.closed_loop import simulate
-from fjm_agents.policy import ControllerDivergedError
-from fjm_agents.sampling import ModelMismatchWarning, SamplingWarning, sampled_spectral_radius, sampling_limit
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.controllers.policy import ControllerDivergedError
+from fjm_agents.controllers.sampling import ModelMismatchWarning, SamplingWarning, sampled_spectral_radius, sampling_limit
 from fjm_gym.params import PAPER_PARAMS as P
 
 

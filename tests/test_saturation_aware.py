@@ -12,9 +12,9 @@ import pytest
 import gymnasium as gym
 
 import fjm_gym  # noqa: F401  (registers FJM-v0)
-from fjm_agents.closed_loop import simulate
-from fjm_agents.rbcfc import LIMIT_NAMES, RBCFC, default_limits
-from fjm_agents.saturation_report import saturation_metrics
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.controllers.rbcfc import LIMIT_NAMES, RBCFC, default_limits
+from fjm_agents.commands.saturation_report import saturation_metrics
 from fjm_gym.params import PAPER_PARAMS
 
 U_MAXES = (2.0, 5.0, 10.0)

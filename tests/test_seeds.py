@@ -15,9 +15,9 @@ import pytest
 
 import fjm_gym  # noqa: F401  (registers the envs)
 from fjm_agents import RBCFC
-from fjm_agents.closed_loop import simulate
-from fjm_agents.residual_env import FJMResidualEnv
-from fjm_agents.residual_vector_env import FJMResidualVectorEnv
+from fjm_agents.runners.closed_loop import simulate
+from fjm_agents.residual.residual_env import FJMResidualEnv
+from fjm_agents.residual.residual_vector_env import FJMResidualVectorEnv
 from fjm_gym.env import FJMEnv, check_seed
 from fjm_gym.vector_env import FJMVectorEnv, copy_seeds
 

@@ -110,9 +110,9 @@ def test_bad_sensor_options_name_the_option(kwargs, exc, name):
 
 
 def test_full_state_controllers_refuse_encoder_envs_and_name_the_option():
-    from fjm_agents.afcfc import AFCFC
-    from fjm_agents.cbc import CBC
-    from fjm_agents.rbcfc import RBCFC
+    from fjm_agents.controllers.afcfc import AFCFC
+    from fjm_agents.controllers.cbc import CBC
+    from fjm_agents.controllers.rbcfc import RBCFC
 
     env = gym.make("FJM-v0", scenario="hardware")
     with pytest.raises(ValueError, match="measure='encoders'.*observer"):

@@ -10,8 +10,8 @@ import types
 import numpy as np
 import pytest
 
-from fjm_agents.batch import Episode, run_batch
-from fjm_agents.sweep import CSV_COLUMNS, build_episodes, main, parse_values, sweep_points
+from fjm_agents.runners.batch import Episode, run_batch
+from fjm_agents.commands.sweep import CSV_COLUMNS, build_episodes, main, parse_values, sweep_points
 from fjm_gym.params import PAPER_PARAMS
 
 

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fjm_agents import train  # the program of fjm-train and of the repository's train.py
-from fjm_agents.training_run import find_checkpoint, list_checkpoints, read_record
+from fjm_agents.commands import train  # the program of fjm-train and of the repository's train.py
+from fjm_agents.residual.training_run import find_checkpoint, list_checkpoints, read_record
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -269,7 +269,7 @@ def test_allowed_change_is_applied_and_recorded(run, capsys):
 def test_failed_resume_never_overwrites_the_checkpoint(run, monkeypatch):
     # Training that fails after the resume started: the checkpoint is not overwritten by a save
     # of a half-done state, and no new one appears.
-    from fjm_agents.training_run import RunCallback
+    from fjm_agents.residual.training_run import RunCallback
 
     before = _snapshot(run / "checkpoints")
     calls = {"n": 0}
@@ -313,7 +313,7 @@ def test_kill_during_the_replay_buffer_write_loses_nothing(tmp_path, capsys):
     proc = _subprocess(f"""
         import os, signal, sys
         from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-        from fjm_agents import train
+        from fjm_agents.commands import train
         original = OffPolicyAlgorithm.save_replay_buffer
         calls = []
         def dying(self, path):

@@ -11,14 +11,14 @@ import pytest
 
 import fjm_gym  # noqa: F401
 from fjm_agents import CBC, RBCFC, make_policy
-from fjm_agents import presets as presets_module
-from fjm_agents.batch import Episode, run_batch
-from fjm_agents.heldout import HELDOUT_CASES, TRAIN_ENV, VALIDATION_SEEDS
-from fjm_agents.presets import available_presets, load_preset, save_preset
+from fjm_agents.controllers import presets as presets_module
+from fjm_agents.runners.batch import Episode, run_batch
+from fjm_agents.common.heldout import HELDOUT_CASES, TRAIN_ENV, VALIDATION_SEEDS
+from fjm_agents.controllers.presets import available_presets, load_preset, save_preset
 
 optuna = pytest.importorskip("optuna")  # the test extra installs it
 
-from fjm_agents import tune  # noqa: E402
+from fjm_agents.commands import tune  # noqa: E402
 
 GAINS = {"k1": 13.0, "k2": 11.0, "k3": 90.0, "k4": 1.5, "omega_n": 1200.0, "zeta": 1.3, "beta1": 200.0,
          "beta2": 6.0, "scf_init": "lemma1"}

@@ -27,5 +27,5 @@ FJMResidualTrain-v0:
     start: snapshot
     chatter_weight: 3.0
   callback:
-    - fjm_agents.residual_init.ZeroLastLayerCallback:
+    - fjm_agents.residual.residual_init.ZeroLastLayerCallback:
         verbose: 1

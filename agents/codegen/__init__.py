@@ -1,1 +1,0 @@
-"""Code generators whose output is checked in beside them (run ``python -m fjm_agents.codegen.cbc``)."""
