@@ -18,6 +18,11 @@ if __name__ != "fjm_agents":  # e.g. ``import agents`` from the repository's roo
     raise ImportError(f"the repository's agents/ folder is the package fjm_agents (installed by `pip install -e .`): "
                       f"import it as `import fjm_agents`, not `import {__name__}`")
 
+import importlib.abc
+import importlib.machinery
+import sys
+import warnings
+
 from fjm_agents.controllers import POLICIES, ControllerSpec, make_policy, register
 from fjm_agents.controllers.afcfc import AFCFC
 from fjm_agents.controllers.cbc import CBC
@@ -26,3 +31,39 @@ from fjm_agents.controllers.rbcfc import RBCFC
 from fjm_gym import __version__  # one version for both packages of the distribution
 
 __all__ = ["RBCFC", "CBC", "AFCFC", "LADRC", "POLICIES", "ControllerSpec", "register", "make_policy", "__version__"]
+
+
+# Module paths before the sub-packages (``fjm_agents.batch`` is now ``fjm_agents.runners.batch``):
+# they still import, with a DeprecationWarning, until the next minor release.
+_MOVED = {"memory": "common", "heldout": "common", "observers": "blocks", "reso": "blocks",
+          "command_filter": "blocks", "limited_command_filter": "blocks", "compensation": "blocks",
+          "fuzzy": "blocks", "registry": "controllers", "records": "controllers", "signals": "controllers",
+          "sampling": "controllers", "policy": "controllers", "presets": "controllers",
+          "rbcfc": "controllers", "cbc": "controllers", "cbc_laws": "controllers", "afcfc": "controllers",
+          "ladrc": "controllers", "codegen": "controllers", "closed_loop_step": "runners",
+          "closed_loop": "runners", "batch": "runners", "metrics": "runners", "residual_channels": "runners",
+          "residual_kernel": "residual", "residual_env": "residual", "residual_vector_env": "residual",
+          "residual_init": "residual", "sb3_vec_env": "residual", "training_run": "residual",
+          "benchmark": "commands", "sweep": "commands", "tune": "commands", "reproduce": "commands",
+          "compile": "commands", "plots": "commands", "encoder_report": "commands",
+          "saturation_report": "commands", "train": "commands"}
+
+
+class _MovedModuleFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    def find_spec(self, fullname, path=None, target=None):
+        package, _, name = fullname.partition(".")
+        if package == __name__ and name in _MOVED:
+            return importlib.machinery.ModuleSpec(fullname, self)
+        return None
+
+    def create_module(self, spec):
+        new = f"{__name__}.{_MOVED[spec.name.partition('.')[2]]}.{spec.name.partition('.')[2]}"
+        warnings.warn(f"{spec.name} moved to {new}; the old path goes in the next minor release",
+                      DeprecationWarning, stacklevel=2)
+        return importlib.import_module(new)
+
+    def exec_module(self, module):
+        pass  # the new module, already executed
+
+
+sys.meta_path.insert(0, _MovedModuleFinder())  # before the editable install's finder of a checkout

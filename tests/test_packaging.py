@@ -5,6 +5,7 @@ what ``fjm-train`` builds by default."""
 from __future__ import annotations
 
 import email.parser
+import importlib
 import json
 import re
 import subprocess
@@ -313,3 +314,18 @@ def test_the_training_id_is_what_fjm_train_builds_by_default():
     # Snapshot starts: the episodes begin at a random time of a base-only run, not at t = 0.
     registered.reset(seed=0)
     assert registered.unwrapped.time > 0
+
+
+@pytest.mark.parametrize("old, new", [("fjm_agents.batch", "fjm_agents.runners.batch"),
+                                      ("fjm_agents.rbcfc", "fjm_agents.controllers.rbcfc"),
+                                      ("fjm_agents.residual_env", "fjm_agents.residual.residual_env")])
+def test_a_module_path_from_before_the_sub_packages_imports_the_new_module_with_a_warning(old, new):
+    sys.modules.pop(old, None)
+    with pytest.warns(DeprecationWarning, match=new.replace(".", r"\.")):
+        module = importlib.import_module(old)
+    assert module is importlib.import_module(new)
+
+
+def test_a_module_that_never_was_does_not_import():
+    with pytest.raises(ModuleNotFoundError):
+        __import__("fjm_agents.no_such_module")
