@@ -17,27 +17,9 @@ from fjm_gym.dynamics import derivative, lumped_disturbances, w2_inertia
 from fjm_gym.env import FJMEnv
 from fjm_gym.params import PAPER_PARAMS, FJMParams
 from fjm_gym.step_kernel import NOISE_BLOCK
+from test_dynamics import OTHER_SPEC  # every disturbance kind, on both channels, with a global scale
 
 U = 2.0**-53  # unit roundoff of float64
-
-#: Every disturbance kind, on both channels, with a global scale (as tests/test_dynamics.py).
-OTHER_SPEC = {
-    "w1": [
-        {"kind": "constant", "value": 0.2},
-        {"kind": "sine", "amplitude": 0.5, "frequency": 3.0, "phase": 0.4},
-        {"kind": "step", "amplitude": -0.7, "time": 5.0},
-        {"kind": "viscous", "coefficient": 0.02},
-        {"kind": "coulomb", "level": 0.1, "smoothing": 0.01},
-    ],
-    "w2": [
-        {"kind": "cosine", "amplitude": 0.4, "frequency": 0.5, "phase": -1.0},
-        {"kind": "velocity", "gain": -0.05},
-        {"kind": "cos_velocity", "gain": 0.03},
-        {"kind": "coulomb", "level": 0.2},  # default smoothing 1e-3 rad/s
-        {"kind": "step", "amplitude": 0.3, "time": 2.0},
-    ],
-    "scale": 1.7,
-}
 
 PERTURBED = FJMParams(M=0.4, g=9.81, L=0.3, K=7.0, I=0.08, J=0.0009)
 
