@@ -34,8 +34,11 @@ import time
 
 try:
     from fjm_agents.runners.batch import Episode, run_batch
-except ImportError:  # revisions before the package was named fjm_agents
-    from agents.batch import Episode, run_batch
+except ImportError:  # revisions before the sub-packages, or before the package was named fjm_agents
+    try:
+        from fjm_agents.batch import Episode, run_batch
+    except ImportError:
+        from agents.batch import Episode, run_batch
 
 N_STEPS = 100_000  # 10 s at 10 kHz
 
