@@ -1,4 +1,14 @@
-"""Reference policies (RBCFC, CBC, AFCFC) and their building blocks.
+"""Reference policies (RBCFC, CBC, AFCFC, LADRC), what runs them, and residual RL on top of them.
+
+The sub-packages are layers, each importing only those before it:
+
+* :mod:`fjm_agents.common`: argument checks of the commands, the memory bound, held-out seeds;
+* :mod:`fjm_agents.blocks`: the paper's building blocks (RESO, command filters, compensation,
+  fuzzy approximator, observers);
+* :mod:`fjm_agents.controllers`: the controllers, their registry, records and presets;
+* :mod:`fjm_agents.runners`: the closed-loop step, the episode runner, the batch simulator, metrics;
+* :mod:`fjm_agents.residual`: FJMResidual-v0, its vector env, residual initialisation, training;
+* :mod:`fjm_agents.commands`: the ``fjm-*`` commands and their reports.
 
 This folder is installed as the package ``fjm_agents`` (``import fjm_agents``): a top-level
 ``agents`` would collide with other distributions that install one (openai-agents).
@@ -8,25 +18,52 @@ if __name__ != "fjm_agents":  # e.g. ``import agents`` from the repository's roo
     raise ImportError(f"the repository's agents/ folder is the package fjm_agents (installed by `pip install -e .`): "
                       f"import it as `import fjm_agents`, not `import {__name__}`")
 
-from fjm_agents import afcfc, cbc, ladrc, rbcfc
-from fjm_agents.afcfc import AFCFC
-from fjm_agents.cbc import CBC
-from fjm_agents.ladrc import LADRC
-from fjm_agents.rbcfc import RBCFC
-from fjm_agents.registry import POLICIES, ControllerSpec, register
+import importlib.abc
+import importlib.machinery
+import sys
+import warnings
+
+from fjm_agents.controllers import POLICIES, ControllerSpec, make_policy, register
+from fjm_agents.controllers.afcfc import AFCFC
+from fjm_agents.controllers.cbc import CBC
+from fjm_agents.controllers.ladrc import LADRC
+from fjm_agents.controllers.rbcfc import RBCFC
 from fjm_gym import __version__  # one version for both packages of the distribution
 
 __all__ = ["RBCFC", "CBC", "AFCFC", "LADRC", "POLICIES", "ControllerSpec", "register", "make_policy", "__version__"]
 
-# The package's controllers, each one module that declares its SPEC (fjm_agents.registry): a new
-# controller is its module and its entry here.
-for _module in (rbcfc, cbc, afcfc, ladrc):
-    register(_module.SPEC)
+
+# Module paths before the sub-packages (``fjm_agents.batch`` is now ``fjm_agents.runners.batch``):
+# they still import, with a DeprecationWarning, until the next minor release.
+_MOVED = {"memory": "common", "heldout": "common", "observers": "blocks", "reso": "blocks",
+          "command_filter": "blocks", "limited_command_filter": "blocks", "compensation": "blocks",
+          "fuzzy": "blocks", "registry": "controllers", "records": "controllers", "signals": "controllers",
+          "sampling": "controllers", "policy": "controllers", "presets": "controllers",
+          "rbcfc": "controllers", "cbc": "controllers", "cbc_laws": "controllers", "afcfc": "controllers",
+          "ladrc": "controllers", "codegen": "controllers", "closed_loop_step": "runners",
+          "closed_loop": "runners", "batch": "runners", "metrics": "runners", "residual_channels": "runners",
+          "residual_kernel": "residual", "residual_env": "residual", "residual_vector_env": "residual",
+          "residual_init": "residual", "sb3_vec_env": "residual", "training_run": "residual",
+          "benchmark": "commands", "sweep": "commands", "tune": "commands", "reproduce": "commands",
+          "compile": "commands", "plots": "commands", "encoder_report": "commands",
+          "saturation_report": "commands", "train": "commands"}
 
 
-def make_policy(name: str, env=None, **kwargs):
-    """Build a reference policy by name (a key of :data:`POLICIES`: ``rbcfc``, ``cbc``, ``afcfc``,
-    ``ladrc``, and any controller registered with :func:`register`)."""
-    if not isinstance(name, str) or name not in POLICIES:
-        raise ValueError(f"unknown controller {name!r}; allowed: {sorted(POLICIES)}")
-    return POLICIES[name](env, **kwargs)
+class _MovedModuleFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    def find_spec(self, fullname, path=None, target=None):
+        package, _, name = fullname.partition(".")
+        if package == __name__ and name in _MOVED:
+            return importlib.machinery.ModuleSpec(fullname, self)
+        return None
+
+    def create_module(self, spec):
+        new = f"{__name__}.{_MOVED[spec.name.partition('.')[2]]}.{spec.name.partition('.')[2]}"
+        warnings.warn(f"{spec.name} moved to {new}; the old path goes in the next minor release",
+                      DeprecationWarning, stacklevel=2)
+        return importlib.import_module(new)
+
+    def exec_module(self, module):
+        pass  # the new module, already executed
+
+
+sys.meta_path.insert(0, _MovedModuleFinder())  # before the editable install's finder of a checkout
