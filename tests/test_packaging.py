@@ -248,7 +248,7 @@ def test_the_wheel_installs_two_packages_typed_with_their_data(wheel):
     assert {"fjm_gym/py.typed", "fjm_agents/py.typed", "fjm_agents/commands/train.py", "fjm_agents/residual/residual_init.py",
             "fjm_gym/_extras.py", "fjm_gym/wrappers.py"} <= set(names)
     assert any(n.startswith("fjm_agents/policies/") and n.endswith(".zip") for n in names)
-    assert any(n.startswith("fjm_agents/controllers/presets/") and n.endswith(".json") for n in names)
+    assert any(n.startswith("fjm_agents/presets/") and n.endswith(".json") for n in names)
 
 
 def test_the_wheel_has_a_light_core_the_extras_and_fjm_train(wheel):
