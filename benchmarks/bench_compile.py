@@ -188,7 +188,7 @@ def main() -> None:
         # An edit of a controller's source: FJM-v0's kernels and the RBCFC's runner stay cached.
         cache = Path(tmp) / "cache-simulate"
         _probe(src, Path(tmp) / "cache-simulate", PROBES["FJM-v0"])  # FJM-v0's kernels into that cache too
-        afcfc = src / "fjm_agents" / "afcfc.py"
+        afcfc = src / "fjm_agents" / "controllers" / "afcfc.py"
         afcfc.write_text(afcfc.read_text() + "\n# an edit\n")
         for name in ("FJM-v0", "simulate"):
             after = _probe(src, cache, PROBES[name])

@@ -137,7 +137,7 @@ def test_an_edit_recompiles_only_the_kernels_that_reach_the_edited_file(tmp_path
     src = _copy_sources(tmp_path)
     first = _probe(src, simulate=True)
     assert first["packed_step"][1] >= 1 and first["run_closed_loop"][1] >= 1, "nothing was compiled"
-    for name, runner_compiled in (("afcfc.py", False), ("command_filter.py", True)):
+    for name, runner_compiled in (("controllers/afcfc.py", False), ("blocks/command_filter.py", True)):
         source = src / "fjm_agents" / name
         source.write_text(source.read_text() + "\n# an edit\n")
         edited = _probe(src, simulate=True)

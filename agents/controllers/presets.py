@@ -1,6 +1,6 @@
 """Named gain presets of the reference controllers (written by ``fjm-tune``, shipped in the package).
 
-A preset is a JSON file ``agents/controllers/presets/<name>.json`` holding the controller it is for, its
+A preset is a JSON file ``agents/presets/<name>.json`` (package data) holding the controller it is for, its
 gains and how they were found (objective, budgets, constraints, tuning set, sampler seed, the
 exact command, library versions, date). Every reference controller accepts ``preset=<name>``::
 
