@@ -50,20 +50,25 @@ _MOVED = {"memory": "common", "heldout": "common", "observers": "blocks", "reso"
 
 
 class _MovedModuleFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Imports ``fjm_agents.<old>[.<sub>]`` as the module at its new path (one module, two names)."""
+
     def find_spec(self, fullname, path=None, target=None):
-        package, _, name = fullname.partition(".")
-        if package == __name__ and name in _MOVED:
+        package, _, rest = fullname.partition(".")
+        if package == __name__ and rest.partition(".")[0] in _MOVED:
             return importlib.machinery.ModuleSpec(fullname, self)
         return None
 
     def create_module(self, spec):
-        new = f"{__name__}.{_MOVED[spec.name.partition('.')[2]]}.{spec.name.partition('.')[2]}"
+        rest = spec.name.partition(".")[2]
+        new = f"{__name__}.{_MOVED[rest.partition('.')[0]]}.{rest}"
         warnings.warn(f"{spec.name} moved to {new}; the old path goes in the next minor release",
                       DeprecationWarning, stacklevel=2)
-        return importlib.import_module(new)
+        module = importlib.import_module(new)
+        self._spec = module.__spec__  # the import system sets the alias's spec on it next
+        return module
 
     def exec_module(self, module):
-        pass  # the new module, already executed
+        module.__spec__ = self._spec  # the new module, already executed, with its own spec (reload works)
 
 
 sys.meta_path.insert(0, _MovedModuleFinder())  # before the editable install's finder of a checkout

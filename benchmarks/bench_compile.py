@@ -241,7 +241,7 @@ def main() -> None:
                 print(variants[-1], flush=True)
     load_after = os.getloadavg()
     result = {"command": "python benchmarks/bench_compile.py" + (" --commands" if args.commands else "")
-              + (" --suite" if args.suite else ""),
+              + (" --suite" if args.suite else "") + (" --variants" if args.variants else ""),
               "date": datetime.date.today().isoformat(), "machine": _machine(),
               "load_1min": [round(load_before[0], 2), round(load_after[0], 2)], "rows": rows, "variants": variants}
     if args.no_write:

@@ -42,7 +42,8 @@ BENCHMARKS = {
 }
 #: Benchmarks whose script is this checkout's on both sides (they call only an API every revision has).
 THIS_SCRIPT = {"bench_batch"}
-_NUMBER = re.compile(r"[-+]?(?:\d[\d,]*\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+#: A number, not the digits of a name ("FJM-v0", "Pendulum-v1").
+_NUMBER = re.compile(r"(?<![\w.])[-+]?(?:\d[\d,]*\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
 
 
 def _python_path(tree: Path, scratch: Path) -> str:

@@ -348,7 +348,11 @@ def _locked(path: str) -> Iterator[None]:
         yield
         return
     with open(path, "a+b") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        except OSError:  # a file system without locks (some NFS, FUSE): unlocked, as numba saves on Windows
+            yield
+            return
         try:
             yield
         finally:
@@ -363,7 +367,7 @@ class SharedIndexDataCacheFile(caching.IndexDataCacheFile):
     file gets a name of its own (numba's counts up from 1 and starts again after an edit, so a
     process holding an older index could read another kernel's code under a reused name); the
     files no entry of the index names any more are removed by the save. A load needs no lock:
-    files are replaced atomically and a name is never reused.
+    files are replaced atomically, and a name is reused only for the same kernel's same key.
     """
 
     def save(self, key, data) -> None:
@@ -398,10 +402,14 @@ class ProjectFunctionCache(caching.FunctionCache):
 
 
 def project_cache(py_func) -> ProjectFunctionCache | None:
-    """The cache of a kernel of :data:`PACKAGES` (None for another function, or without caching)."""
+    """The cache of a kernel of :data:`PACKAGES` (None for another function, one numba cannot
+    cache at all (code run by ``exec``), or without caching)."""
     if not CACHING:
         return None
-    cache = ProjectFunctionCache(py_func)
+    try:
+        cache = ProjectFunctionCache(py_func)
+    except RuntimeError:  # no locator for its source
+        return None
     return cache if isinstance(cache._impl.locator, ProjectCacheLocator) else None
 
 

@@ -5,7 +5,7 @@ new version, an edited source): for seconds, with nothing else happening. When a
 our kernels has run for :data:`ANNOUNCE_AFTER` seconds, one line on stderr says so (once per
 process), with the time it took on the project's machine where that is known
 (``compile_estimates.json`` beside this module, written by ``python benchmarks/bench_compile.py``);
-a compile that is expected to take longer than :data:`BAR_AFTER` seconds then shows a progress bar
+a compile that is expected to take longer than :data:`BAR_AFTER` seconds (or of unknown length) then shows a progress bar
 of the kernels compiled (tqdm, on stderr, only on a terminal). ``FJM_GYM_QUIET=1`` silences both,
 ``FJM_GYM_NOTICE_AFTER`` sets the seconds before the line; ``fjm-compile`` compiles ahead with a bar
 of its own (:func:`quiet`).
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import sys
 import threading
@@ -24,13 +25,27 @@ from typing import Any, Iterator
 
 from numba.core import event
 
+from fjm_gym._cache import CACHING, PACKAGES as _PACKAGES
+
 __all__ = ["ANNOUNCE_AFTER", "BAR_AFTER", "estimate", "quiet", "observe", "CompileObserver"]
 
+
+
+def _notice_after() -> float:
+    text = os.environ.get("FJM_GYM_NOTICE_AFTER", "") or "1"
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if not seconds >= 0:
+        raise ValueError(f"FJM_GYM_NOTICE_AFTER must be a number of seconds >= 0, got {text!r}")
+    return seconds
+
+
 #: Seconds a compile runs before the line on stderr appears (``FJM_GYM_NOTICE_AFTER`` sets it).
-ANNOUNCE_AFTER = float(os.environ.get("FJM_GYM_NOTICE_AFTER", "") or 1.0)
+ANNOUNCE_AFTER = _notice_after()
 #: Expected seconds beyond which the progress bar is shown too.
 BAR_AFTER = 5.0
-_PACKAGES = ("fjm_gym", "fjm_agents")
 _ESTIMATES_FILE = Path(__file__).with_name("compile_estimates.json")
 
 
@@ -117,8 +132,12 @@ class CompileObserver(event.Listener):
             self.announced = True
             known = estimate(name)
             how_long = f"~{known['seconds']:.0f} s" if known else "seconds to a minute"
-            print(f"fjm-gym: compiling kernels for this machine, first run only ({how_long}; "
-                  f"`fjm-compile` does it ahead)", file=sys.stderr, flush=True)
+            if CACHING:
+                print(f"fjm-gym: compiling kernels for this machine, first run only ({how_long}; "
+                      f"`fjm-compile` does it ahead)", file=sys.stderr, flush=True)
+            else:  # NUMBA_DISABLE_CACHE or no writable cache location
+                print(f"fjm-gym: compiling kernels ({how_long}); caching is off, so every process "
+                      f"compiles them again", file=sys.stderr, flush=True)
             if known is None or known["seconds"] >= BAR_AFTER:
                 from tqdm import tqdm  # a core dependency
 

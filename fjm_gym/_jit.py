@@ -43,11 +43,12 @@ def _decorator(**options: Any) -> Callable:
             kernel = decorate(function)
         except RuntimeError:  # numba has no cache for its source (code run by exec): compiled in each process
             kernel = uncached(function)
+        else:
+            cache = project_cache(function)  # safe for processes sharing the cache (fjm_gym._cache)
+            if cache is not None:
+                kernel._cache = cache
         kernel.__class__ = Kernel  # the same object layout: numba's class with one method replaced
         kernel.decorator = wrap
-        cache = project_cache(function)  # safe for processes sharing the cache (fjm_gym._cache)
-        if cache is not None:
-            kernel._cache = cache
         return kernel
     return wrap
 
@@ -59,6 +60,18 @@ def _reaches(function: Callable) -> frozenset:
     if recorded is not None:
         return recorded
     return frozenset(reached_sources(Path(os.path.realpath(function.__code__.co_filename))))
+
+
+#: (module, template, suffix) -> the globals that suffix stands for (see :func:`specialise`).
+_SPECIALISED: dict[tuple[str, str, str], tuple] = {}
+
+
+def _identity(value: Any) -> str:
+    """What a global stands for, as the cache would have to tell it apart."""
+    function = getattr(value, "py_func", value)
+    if hasattr(function, "__code__"):
+        return f"{function.__module__}.{function.__qualname__}"
+    return repr(value)
 
 
 def specialise(kernel: Kernel, suffix: str, decorate: Callable | None = None, **kernels: Kernel) -> Kernel:
@@ -82,7 +95,14 @@ def specialise(kernel: Kernel, suffix: str, decorate: Callable | None = None, **
     decorate = decorate or getattr(kernel, "decorator", njit)
     for name in kernels:
         if name not in function.__code__.co_names:
-            raise ValueError(f"{function.__qualname__} names no global {name!r}")
+            raise ValueError(f"{function.__qualname__} names no global {name!r}; its globals: "
+                             f"{', '.join(sorted(function.__code__.co_names))}")
+    # numba's cache keys a kernel by its code and name, not its globals: one suffix, one set of them
+    what = tuple(sorted((k, _identity(v)) for k, v in kernels.items()))
+    key = (function.__module__, function.__qualname__, suffix)
+    if _SPECIALISED.setdefault(key, what) != what:
+        raise ValueError(f"specialise({function.__qualname__}, {suffix!r}): that suffix stands for other globals "
+                         f"already ({_SPECIALISED[key]}); give each set of globals a suffix of its own")
     namespace = dict(function.__globals__)
     namespace.update(kernels)
     name = f"{function.__name__}_{suffix}"

@@ -416,8 +416,7 @@ class FJMEnv(gym.Env):
         # What is measured (fjm_gym.sensors): all four states, or the two encoder angles.
         self._h["sensor"] = new_sensor(cfg.measure, cfg.link_encoder_counts, cfg.motor_encoder_counts, cfg.noise_std)
         # The actuator (fjm_gym.actuator: torque slew limit, lag) at rest; each reset starts from it.
-        self._actuator_at_rest = new_actuator(cfg.torque_rate_limit, cfg.torque_lag, cfg.dt)
-        self._h["act"] = self._actuator_at_rest
+        self._h["act"] = new_actuator(cfg.torque_rate_limit, cfg.torque_lag, cfg.dt)
         self._noise_std = np.array(cfg.noise_std, dtype=np.float64)
         self._noisy = bool(np.any(self._noise_std > 0))
         self._h["noise_i"] = _NOISE_BLOCK
@@ -592,7 +591,8 @@ class FJMEnv(gym.Env):
         blocks = [self._noise_tail]
         have = blocks[0].shape[0]
         while have < n:  # whole blocks, in the order step() would draw them
-            blocks.append(self.np_random.standard_normal((_NOISE_BLOCK, 4)))
+            blocks.append(np.empty((_NOISE_BLOCK, 4)))
+            self._draw.draw_noise(self.np_random, blocks[-1])
             have += _NOISE_BLOCK
         rows = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
         self._noise_tail = rows[n:]

@@ -445,7 +445,7 @@ class FJMVectorEnv(NativeVectorEnv):
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
         self._parallel = bool(parallel)
-        self._draw = EpisodeDraw(cfg)  # how a reset draws an episode: FJMEnv.reset's draw
+        self._draw = first._draw  # how a reset draws an episode: FJMEnv.reset's draw, built once
         random_tables = self._draw.random_tables
         self._rngs: list[np.random.Generator | None] = [None] * n
 

@@ -291,3 +291,11 @@ def test_processes_saving_into_one_cache_at_once_lose_no_entry(tmp_path):
     f = SharedIndexDataCacheFile(str(tmp_path), "kernel-1.py311", "stamp")
     assert {key: f.load(key) for key in f._load_index()} == {(f"p{n}", i): f"p{n} {i}" for n in range(4) for i in range(25)}
     assert len(list(tmp_path.glob("kernel-1.py311.*.nbc"))) == 100
+
+
+@pytest.mark.parametrize("value", ["soon", "-1", "nan"])
+def test_a_bad_notice_delay_is_refused_by_name(value):
+    env = dict(os.environ, FJM_GYM_NOTICE_AFTER=value)
+    done = subprocess.run([sys.executable, "-c", "import fjm_gym"], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode != 0
+    assert "FJM_GYM_NOTICE_AFTER must be a number of seconds >= 0" in done.stderr and repr(value) in done.stderr

@@ -66,6 +66,10 @@ def test_a_template_refuses_to_compile_and_its_specialisations_run_their_own_ste
     assert len(_loop.overloads) == 0  # the template itself was never compiled
     with pytest.raises(ValueError, match="names no global '_nothing'"):
         specialise(_loop, "x", _nothing=_double)
+    # the cache tells specialisations apart by their name alone: a suffix is one set of globals
+    assert specialise(_loop, "double", _step=_double)(1.5, 3) == 9.0
+    with pytest.raises(ValueError, match="that suffix stands for other globals"):
+        specialise(_loop, "double", _step=_negate)
 
 
 def test_each_controllers_runner_reaches_its_own_sources_alone():
@@ -94,3 +98,14 @@ def test_the_env_kernels_reach_no_controller():
         files = reached_sources((ROOT / "fjm_gym" / f"{module}.py").resolve())
         assert files and all(p.is_relative_to(ROOT / "fjm_gym") for p in files), module
 
+
+
+def test_a_kernel_defined_by_exec_compiles_uncached_and_runs():
+    # code run by exec (python -c, a REPL, a notebook cell pasted from the docs) has no file numba
+    # can cache for: it must still compile, in each process, not fail at the decoration
+    namespace: dict = {}
+    exec("from fjm_gym._jit import njit, njit_inline\n"
+         "@njit_inline\ndef twice(x):\n    return 2.0 * x\n"
+         "@njit\ndef f(x):\n    return twice(x) + 1.0\n", namespace)
+    assert namespace["f"](3.0) == 7.0
+    assert not namespace["f"]._cache.__class__.__name__.startswith("Project")

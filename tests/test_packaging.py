@@ -318,12 +318,14 @@ def test_the_training_id_is_what_fjm_train_builds_by_default():
 
 @pytest.mark.parametrize("old, new", [("fjm_agents.batch", "fjm_agents.runners.batch"),
                                       ("fjm_agents.rbcfc", "fjm_agents.controllers.rbcfc"),
-                                      ("fjm_agents.residual_env", "fjm_agents.residual.residual_env")])
+                                      ("fjm_agents.residual_env", "fjm_agents.residual.residual_env"),
+                                      ("fjm_agents.codegen.cbc", "fjm_agents.controllers.codegen.cbc")])
 def test_a_module_path_from_before_the_sub_packages_imports_the_new_module_with_a_warning(old, new):
     sys.modules.pop(old, None)
     with pytest.warns(DeprecationWarning, match=new.replace(".", r"\.")):
         module = importlib.import_module(old)
     assert module is importlib.import_module(new)
+    assert module.__spec__.name == new  # its own spec, so importlib.reload(module) reloads it
 
 
 def test_a_module_that_never_was_does_not_import():

@@ -6,8 +6,8 @@ deterministic policies, the cases' seeds):
 * the classic controllers: the RBCFC with the paper's gains, the RBCFC with every shipped gain
   preset (:mod:`fjm_agents.controllers.presets`, made by ``fjm-tune`` on the training distribution), each preset
   also with the command-filter lag feed-forward (``alpha1_feedforward="filter-delay"``, our
-  extension, :class:`fjm_agents.controllers.rbcfc.RBCFC`; row "… + feed-forward"), CBC and AFCFC (the paper's
-  gains), through the batch simulator (:func:`fjm_agents.runners.batch.run_batch`);
+  extension, :class:`fjm_agents.controllers.rbcfc.RBCFC`; row "… + feed-forward"), and every other
+  registered controller (CBC, AFCFC, LADRC: their default gains and each of their presets), through the batch simulator (:func:`fjm_agents.runners.batch.run_batch`);
 * every learned controller listed in ``agents/policies/manifest.json`` (residuals on the paper
   gains or on a preset, policies learned from scratch), through FJMResidual-v0 (all episodes of
   one model batched through one ``predict`` per agent step); each episode's residual is then
@@ -141,7 +141,7 @@ def _check_duration(duration: Any) -> float:
 
 def evaluate_classic(name: str, duration: float = 10.0, controller_kwargs: Mapping[str, Any] | None = None,
                      workers: int | None = None) -> dict[str, list[EpisodeResult]]:
-    """Run a reference controller (``rbcfc``, ``cbc``, ``afcfc``; keyword arguments such as
+    """Run a registered controller (``rbcfc``, ``cbc``, ``afcfc``, ``ladrc``, …; keyword arguments such as
     ``{"preset": "tuned-2Nm"}``) on every held-out case; ``{case: [result per seed]}``."""
     from fjm_agents.runners.batch import run_batch
 

@@ -5,7 +5,7 @@ new machine, a new version or an edited source makes the next first call wait. T
 those first calls now, each on a tiny run (a step, a reset, two control steps), with a progress
 bar, so that the work you start next begins at once::
 
-    fjm-compile                                   # everything, for the three controllers
+    fjm-compile                                   # everything, for every registered controller
     fjm-compile --features fjm                    # FJM-v0 and its vector env only
     fjm-compile --features controllers residual --controllers rbcfc
     python -m fjm_agents.commands.compile --list           # the tasks, without running them

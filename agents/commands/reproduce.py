@@ -44,7 +44,7 @@ __all__ = ["Run", "Outcome", "section5_runs", "opposite_w1", "simulate_run", "ru
 CONTROLLERS = controller_names(paper=True)
 FIGURE_NUMBERS = tuple(range(4, 14))
 #: The runs whose trajectories are saved (.npz) and plotted.
-KEPT = ("paper/rbcfc", "paper/cbc", "paper/afcfc", "paper-noise/rbcfc")
+KEPT = (*(f"paper/{name}" for name in CONTROLLERS), "paper-noise/rbcfc")
 
 #: AFCFC parameters we had to choose (reading note 13) and the values the sensitivity table tries.
 AFCFC_SENSITIVITY: tuple[tuple[str, tuple[float, ...]], ...] = (
@@ -61,7 +61,7 @@ class Run:
     """One closed-loop episode of the reproduction.
 
     :param key: unique name (``"<group>/<controller>"`` or a sensitivity label).
-    :param controller: ``rbcfc``, ``cbc`` or ``afcfc``.
+    :param controller: one of :data:`CONTROLLERS` (``rbcfc``, ``cbc``, ``afcfc``).
     :param scenario: FJM-v0 scenario.
     :param env: keyword overrides of the scenario.
     :param policy: keyword arguments of the controller.

@@ -37,7 +37,8 @@ from fjm_agents.common._cli import output_folder as _output_folder
 from fjm_agents.common._cli import require_extras
 from fjm_agents.common.heldout import TRAIN_ENV, VALIDATION_SEEDS
 from fjm_agents.common.memory import check_memory
-from fjm_agents.residual.residual_env import BASES, OBSERVATIONS, RESIDUAL_MODES, REWARD_BASELINES
+from fjm_agents.residual import residual_env
+from fjm_agents.residual.residual_env import OBSERVATIONS, RESIDUAL_MODES, REWARD_BASELINES
 from fjm_gym._extras import MissingExtraError, require
 from fjm_gym.scenarios import scenario_names
 
@@ -68,7 +69,7 @@ class Args:
     timesteps: int = 150_000  # total agent steps to train (across all envs)
     seed: int = 1  # seed of the networks, the envs and the replay sampling
     scenario: str = TRAIN_ENV["scenario"]  # FJM-v0 scenario trained on
-    base: str = "rbcfc"  # base controller: rbcfc, cbc, afcfc or none (learning from scratch)
+    base: str = "rbcfc"  # base controller: a registered one (rbcfc, cbc, afcfc, ladrc, ...) or none (from scratch)
     residual: str = "alpha1"  # where the residual enters: alpha1 (velocity) or torque
     action_every: int = 10  # control steps per agent step (10 = 1 kHz)
     episode_seconds: float = 2.0  # length of a training episode (s)
@@ -178,10 +179,11 @@ def _argument_names(text: str) -> str:
 
 #: How each argument is read and checked on the command line (bool fields are flags). Every
 #: field of Args has an entry (tests/test_train.py checks it): each bad value is an argparse error
-#: that names the argument and what is allowed, before anything is written.
+#: that names the argument and what is allowed, before anything is written. The bases are read
+#: at each check, so that a controller registered after this import counts.
 ARG_TYPES = {
     "algo": _one_of(ALGOS), "timesteps": _integer(1), "seed": _integer(0, 2**32 - 1),
-    "scenario": _one_of(scenario_names()), "base": _one_of(BASES), "residual": _one_of(RESIDUAL_MODES),
+    "scenario": _one_of(scenario_names()), "base": _one_of(lambda: residual_env.BASES), "residual": _one_of(RESIDUAL_MODES),
     "action_every": _integer(1), "episode_seconds": _number(0, low_open=True), "start": _one_of(STARTS),
     "n_envs": _integer(1), "zero_start_envs": _integer(0), "chatter_weight": _number(0), "noise_std": _number(0), "effort_weight": _number(0), "divergence_reward": _number(-math.inf, 0), "torque_weight": _number(0), "clean_envs": _integer(0), "reward_baseline": _one_of(REWARD_BASELINES), "observation": _one_of(OBSERVATIONS),
     "residual_scale": _number(0), "action_filter": _number(0), "k1_scale_limit": _number(0), "base_kwargs": _json_object,

@@ -1,6 +1,7 @@
 """Gain tuning of the reference controllers on the training distribution (``fjm-tune``).
 
-Tunes a controller's gains (RBCFC, CBC or AFCFC: :data:`SEARCH_SPACES`) with Optuna on the
+Tunes a registered controller's gains (RBCFC, CBC, AFCFC, LADRC, ...: :data:`SEARCH_SPACES`, each
+controller's ``search_space``) with Optuna on the
 batch simulator (:func:`fjm_agents.runners.batch.run_batch`) and writes the best feasible gains as a preset
 (:mod:`fjm_agents.controllers.presets`), loadable by name: ``RBCFC(env, preset="tuned-2Nm")``.
 
@@ -50,10 +51,9 @@ is never worse than them:
   ranks every infeasible trial below every feasible one and the infeasible ones by violation
   (the trial's true objective is kept in its ``objective`` attribute).
 
-TPE first because it needs no start point and handles the constraints itself; at a looser
-budget, where the tighter budget's preset is already feasible and the feasible region is
-narrow (robustness against a stiffer spring needs a low k2), TPE found nothing better than that
-preset in 600 trials and CMA-ES around it does.
+TPE first because it needs no start point and handles the constraints itself; CMA-ES for a
+looser budget, where the tighter budget's preset is already feasible and the feasible region is
+narrow (robustness against a stiffer spring needs a low k2): a local search around it.
 
 **Resuming, several processes**: with ``--storage sqlite:///tune.db --study-name NAME`` the trials
 are kept in the database; the same command again continues the study (``--n-trials`` more, the
@@ -377,7 +377,7 @@ def tune(controller: str = "rbcfc", *, budget: float = 2.0, n_trials: int = 300,
          start_from: Sequence[Mapping[str, Any]] = (), sampler_name: str = "tpe"):
     """Run (or continue) an Optuna study of ``controller``'s gains; returns ``(study, reference)``.
 
-    :param controller: ``rbcfc``, ``cbc`` or ``afcfc``.
+    :param controller: a registered controller with a search space (``rbcfc``, ``cbc``, ``afcfc``, ``ladrc``).
     :param budget: RMS torque budget after the transient (N·m), mean over the tuning set.
     :param n_trials: trials this call runs (a resumed study adds them to those it has).
     :param seed: the sampler's seed (plus the number of trials already in the study).
@@ -615,6 +615,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     if args.no_preset and args.preset is not None:
         parser.error("--preset names the preset to write, and --no-preset writes none: give one of them")
+    if args.no_robustness and args.preset is not None:
+        parser.error("--preset: a study with --no-robustness writes no preset (presets pass the robustness set); "
+                     "drop one of them")
     writes_preset = not args.no_preset and not args.no_robustness
     if writes_preset:
         name = args.preset or _default_preset(args.controller, args.budget)

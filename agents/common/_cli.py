@@ -51,11 +51,13 @@ def number(low: float, high: float = math.inf, *, low_open: bool = False) -> Cal
     return check
 
 
-def one_of(options: Sequence[str]) -> Callable[[str], str]:
-    """An argparse ``type``: one of ``options`` (unlike ``choices``, a long list is named once)."""
+def one_of(options: Sequence[str] | Callable[[], Sequence[str]]) -> Callable[[str], str]:
+    """An argparse ``type``: one of ``options`` (unlike ``choices``, a long list is named once); a
+    callable is asked at each check (a list that grows, such as the registered controllers)."""
     def check(text: str) -> str:
-        if text not in options:
-            raise argparse.ArgumentTypeError(f"must be one of {', '.join(options)}; got {text!r}")
+        allowed = options() if callable(options) else options
+        if text not in allowed:
+            raise argparse.ArgumentTypeError(f"must be one of {', '.join(allowed)}; got {text!r}")
         return text
     return check
 

@@ -158,6 +158,6 @@ class LADRC(ReferencePolicy):
 #: The LADRC as the package knows it (:mod:`fjm_agents.controllers.registry`).
 SPEC = ControllerSpec(
     name="ladrc", id=4, label="LADRC", step=ladrc_step, policy=LADRC, internal=LADRC_STATES,
-    constants=LADRC_CONSTANTS, measures=("full", "encoders"), color="tab:purple",
+    constants=LADRC_CONSTANTS, color="tab:purple",
     search_space={"omega_c": (2.0, 200.0), "omega_o": (10.0, 5000.0)})
 # --8<-- [end:spec]

@@ -150,7 +150,6 @@ class ReferencePolicy:
         self._check_positive(dt=dt, u_max=u_max)
         self.dt = float(dt)
         self.u_max = float(u_max)
-        self.kind_id = self.spec.id
         self._check_observer(base, measure, observer)
         #: The controller's constants, an array of one record of its constants dtype
         #: (``self.spec.records.constants``; each controller fills it, e.g. ``constants["k1"]``).

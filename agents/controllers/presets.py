@@ -48,8 +48,8 @@ def load_preset(name: str, controller: str | None = None, directory: Path | None
     """The preset ``name`` as a dict (see the module docstring).
 
     :param name: the preset's name (its file name without ``.json``).
-    :param controller: when given, the preset must be for this controller (``rbcfc``, ``cbc``,
-        ``afcfc``).
+    :param controller: when given, the preset must be for this controller (a registered controller's
+        name).
     :raises ValueError: unknown name (the message lists the available ones), or a preset of
         another controller.
     """

@@ -445,7 +445,7 @@ class RBCFC(ReferencePolicy):
 #: The RBCFC as the package knows it (:mod:`fjm_agents.controllers.registry`).
 SPEC = ControllerSpec(
     name="rbcfc", id=0, label="RBCFC (proposed)", step=rbcfc_act_sin, policy=RBCFC, internal=RBCFC_STATES,
-    constants=RBCFC_CONSTANTS, measured_sin=True, measures=("full", "encoders"), k1_law=True, paper=True,
+    constants=RBCFC_CONSTANTS, measured_sin=True, k1_law=True, paper=True,
     color="tab:red",
     # fjm-tune: ranges containing the Section 5 gains; omega_n·dt <= 0.5 at 10 kHz; the filters' start
     # is a choice because the zero start's filter-derivative kick dominates the start-up torque peak

@@ -15,6 +15,7 @@ FJMResidual-v0's ``base``, ``run_batch``, ``fjm-sweep``, ``fjm-tune``, ``fjm-ben
 from __future__ import annotations
 
 import functools
+from types import MappingProxyType
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -38,7 +39,7 @@ class ControllerSpec:
     :param step: its compiled step as the closed loops call it,
         ``step(s, c, x, sin_x1, r, alpha1_residual, torque_residual, u_max, signals) -> torque``
         (N·m): ``s`` its state record, ``c`` its constants record, ``x`` the measured state (NaN for
-        what is not measured), ``sin_x1`` ``sin x[0]`` when ``measured_sin`` (else 0), ``r`` the
+        what is not measured), ``sin_x1`` ``sin x[0]`` when ``measured_sin`` (without it, a value not to be read), ``r`` the
         reference ``[y_d … y_d⁽⁴⁾]``, the residuals on α1 and on the torque, ``u_max`` the torque of
         the action 1 and ``signals`` whether to write the plotted signals (the action and the torques
         always). It writes the float32 action into ``s.sig.action`` (:func:`fjm_agents.controllers.signals.apply_torque`).
@@ -49,8 +50,6 @@ class ControllerSpec:
     :param constants: its constants, fields of its constants record.
     :param measured_sin: the step uses ``sin`` of the measured ``q``: the closed loop computes it
         (once, shared with the plant's first RK4 stage when the measurement is exact).
-    :param measures: the measurements it runs on: ``"full"`` (the state), and ``"encoders"`` (the
-        two angles) if it has an observer (:attr:`fjm_agents.controllers.policy.ReferencePolicy.observers`).
     :param k1_law: its first virtual control is ``α1 = −k1 e1 + ẏ_d`` with a gain ``k1``
         (FJMResidual-v0's ``residual="k1-scale"`` scales it).
     :param paper: one of the paper's Section 5 controllers (``fjm-reproduce`` runs them).
@@ -67,7 +66,6 @@ class ControllerSpec:
     internal: Sequence[Field] = ()
     constants: Sequence[Field] = (("unused", np.float64, (), "", "a controller without constants"),)
     measured_sin: bool = False
-    measures: tuple[str, ...] = ("full",)
     k1_law: bool = False
     paper: bool = False
     color: str = "tab:gray"
@@ -82,20 +80,23 @@ class ControllerSpec:
         return f"ControllerSpec({self.name!r}, id={self.id})"
 
 
-#: name -> spec, in the order registered.
-REGISTRY: dict[str, ControllerSpec] = {}
+_REGISTRY: dict[str, ControllerSpec] = {}
+#: name -> spec, in the order registered (read-only: :func:`register` adds to it, with its checks).
+REGISTRY: Mapping[str, ControllerSpec] = MappingProxyType(_REGISTRY)
 
 
 def register(spec: ControllerSpec) -> ControllerSpec:
     """Make ``spec`` known to the package (again: a no-op for the same spec).
 
-    :raises ValueError: a name or id another spec has, or a name that is not a lower-case
-        identifier; :raises TypeError: a ``policy`` that is not a ReferencePolicy of that ``kind``.
+    :raises ValueError: a name or id another spec has, a name that is not a lower-case
+        identifier, or an id that is not an int in [0, 2**31); :raises TypeError: a ``policy`` that is not a ReferencePolicy of that ``kind``.
     """
     if not isinstance(spec, ControllerSpec):
         raise TypeError(f"spec must be a ControllerSpec, got {type(spec).__name__}")
-    if not (spec.name.isidentifier() and spec.name == spec.name.lower()):
+    if not (isinstance(spec.name, str) and spec.name.isidentifier() and spec.name == spec.name.lower()):
         raise ValueError(f"a controller's name must be a lower-case identifier, got {spec.name!r}")
+    if not (isinstance(spec.id, int) and not isinstance(spec.id, bool) and 0 <= spec.id < 2**31):
+        raise ValueError(f"{spec.name}: a controller's id must be an int in [0, 2**31), got {spec.id!r}")
     for other in REGISTRY.values():
         if other is spec:
             return spec
@@ -105,7 +106,7 @@ def register(spec: ControllerSpec) -> ControllerSpec:
                                         and callable(getattr(spec.policy, "predict", None))):
         raise TypeError(f"{spec!r}: policy must be a ReferencePolicy subclass with kind = {spec.name!r}, "
                         f"got {spec.policy!r}")
-    REGISTRY[spec.name] = spec
+    _REGISTRY[spec.name] = spec
     return spec
 
 

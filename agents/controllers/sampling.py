@@ -29,9 +29,9 @@ model. When a controller meets an env whose true plant differs from its nominal 
 robustness study: ``nominal_params`` other than ``params``, a load-mass or stiffness sweep), a
 spectral radius ≥ 1 there emits a :class:`ModelMismatchWarning`
 (:meth:`fjm_agents.controllers.policy.ReferencePolicy.check_env`): the episode is expected to diverge,
-because of the mismatch and not of the integrator. With the Section 5 gains it predicts the
-RBCFC's divergence on a link 0.8× as heavy (radius 1.0017; it diverges after 0.12 s) and not at
-0.9× (0.99936; it does not), and the AFCFC's at half the stiffness (1.0014; after 0.12 s).
+because of the mismatch and not of the integrator (``tests/test_controller_env.py``: a true
+stiffness far below the nominal is warned of and diverges, a heavier load within the gains'
+margin is not and does not; the load-mass sweep of the compiled core's page shows the same).
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def sampled_spectral_radius(policy: Any, dt: float | None = None) -> float:
     """Spectral radius of one control period of ``policy``'s sampled closed loop with its nominal
     plant, linearised at the origin (< 1: stable).
 
-    :param policy: an :class:`fjm_agents.controllers.policy.ReferencePolicy` (RBCFC, CBC, AFCFC).
+    :param policy: an :class:`fjm_agents.controllers.policy.ReferencePolicy` (any registered controller).
     :param dt: control period (s); None: the policy's own.
     """
     if dt is not None and dt != policy.dt:
@@ -181,7 +181,7 @@ def sampling_limit(policy: Any) -> float:
     plant), ``inf`` stable up to 1 s. For the RBCFC's Section 5 gains it equals the motor-loop
     bound ``2J/k4`` = 1.25e-4 s of reading note 14 to 0.01 %.
 
-    :param policy: an :class:`fjm_agents.controllers.policy.ReferencePolicy` (RBCFC, CBC, AFCFC).
+    :param policy: an :class:`fjm_agents.controllers.policy.ReferencePolicy` (any registered controller).
     """
     gains = tuple(sorted(policy.gains.items()))
     return _limit(type(policy), gains, policy.nominal, float(policy.u_max))

@@ -22,7 +22,6 @@ from fjm_gym.step_kernel import NOISE_BLOCK, observe
 __all__ = ["FJMResidualEnv", "RESIDUAL_MODES", "BASES", "OBSERVATION_NAMES"]
 
 RESIDUAL_MODES = ("alpha1", "torque", "k1-scale")
-#: Bases whose α1 law is ``−k1 e1 + ẏ_d`` with a k1 that ``residual="k1-scale"`` can schedule.
 
 
 def __getattr__(name: str):

@@ -360,7 +360,7 @@ def _simulate(ep: Episode, n_steps: int, record_every: int, defs: MetricDefiniti
 
 #: Bytes per episode in Python beside its arrays: its result (the metrics record, the table's row)
 #: in :func:`run_batch`; with ``built=True`` in :func:`batch_memory`, the :class:`Episode` object
-#: and its row of :meth:`BatchResult.rows` too (measured: about 0.35, 0.45 and 0.75 KiB).
+#: and its row of :meth:`BatchResult.rows` too (bounds above what ``sys.getsizeof`` counts for them).
 EPISODE_BYTES = 512
 _BUILT_EPISODE_BYTES = 2048
 #: Bytes per control step: a recorded point (t, x, y_d, d, u: 9 float64), a noise row (4).

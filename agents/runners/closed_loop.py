@@ -21,7 +21,7 @@ import numpy as np
 from fjm_agents.runners.closed_loop_step import closed_loop_step, closed_loop_step_for
 from fjm_agents.runners.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.controllers.policy import ReferencePolicy
-from fjm_agents.controllers.registry import REGISTRY, spec_by_id
+from fjm_agents.controllers.registry import REGISTRY, controller_names, spec_by_id
 from fjm_agents.runners.residual_channels import CHANNEL_ALPHA1, CHANNEL_K1_SCALE, CHANNEL_NONE, CHANNEL_TORQUE
 from fjm_agents.common.memory import check_memory
 from fjm_agents.controllers.records import (
@@ -344,7 +344,8 @@ def simulate(policy: ReferencePolicy, env: Any, seed: int | None = None, n_steps
     check_memory((int(n_steps) + 1) * SIMULATE_BYTES_PER_STEP, f"simulate with n_steps={int(n_steps)}",
                  f"the recording takes {SIMULATE_BYTES_PER_STEP} bytes per step: give fewer n_steps")
     if not isinstance(policy, ReferencePolicy):
-        raise TypeError(f"policy must be a reference policy (RBCFC, CBC, AFCFC), got {type(policy).__name__}")
+        raise TypeError(f"policy must be a reference policy (one of {', '.join(controller_names())}), "
+                        f"got {type(policy).__name__}")
     base = getattr(env, "unwrapped", env)
     if not hasattr(base, "kernel_inputs"):
         raise TypeError(f"env must be an FJM-v0 environment (or a wrapper of one), got {type(base).__name__}")

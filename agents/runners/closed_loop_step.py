@@ -72,8 +72,8 @@ def closed_loop_step(loop, c, u_max, sensor, noise, i, residual, res_target, res
     # A controller with measured_sin (the RBCFC) needs sin of the measured q, the plant's first RK4
     # stage sin of the true q: one sin
     # when they are the same number: a reading of the true state (``out.x`` is ``x``), told by the
-    # sensor's record (a test of the numbers alone made the batch simulator's RBCFC episodes 4 %
-    # slower), or an equal reading (a zero is left out: ±0 are equal but their sines differ in sign).
+    # sensor's record (cheaper than comparing the numbers: ``python benchmarks/bench_batch.py``), or
+    # an equal reading (a zero is left out: ±0 are equal but their sines differ in sign).
     if exact or (mx[0] == x[0] and x[0] != 0.0):
         sin_m = sin_q
     elif MEASURED_SIN:
