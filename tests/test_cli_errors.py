@@ -287,6 +287,7 @@ def test_a_read_only_storage_is_found_by_writing(immutable, capsys):
     (["--preset", "bad/name"], "--preset: preset name must match"),
     (["--preset", ".hidden"], "--preset: preset name must match"),
     (["--preset", "x", "--no-preset"], "--preset names the preset to write, and --no-preset writes none"),
+    (["--preset", "x", "--no-robustness"], "--preset: a study with --no-robustness writes no preset"),
 ])
 def test_the_preset_to_write_is_checked_before_the_study(argv, message, tmp_path, capsys):
     line = refused("fjm-tune", [*BASE["fjm-tune"], "--preset-dir", str(tmp_path), *argv], capsys)
@@ -349,3 +350,17 @@ def test_a_bad_manifest_entry_is_named_with_what_is_wrong(case, message, tmp_pat
     assert line.startswith(f"fjm-benchmark: error: policy manifest {manifest}, entry 0 ('policy.zip'): "), line
     assert message in line, line
     assert not (tmp_path / "out").exists()
+
+
+def test_a_list_of_options_that_grows_is_read_at_each_check():
+    # fjm-train's --base: a controller registered after the command's module was imported counts
+    import argparse
+
+    from fjm_agents.common._cli import one_of
+
+    names = ["rbcfc"]
+    check = one_of(lambda: names)
+    names.append("motor_pd")
+    assert check("motor_pd") == "motor_pd"
+    with pytest.raises(argparse.ArgumentTypeError, match="must be one of rbcfc, motor_pd; got 'pid'"):
+        check("pid")

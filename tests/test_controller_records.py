@@ -61,7 +61,12 @@ def test_the_registry_knows_each_controller_once_with_its_class():
         register(ControllerSpec(name="My PID", id=99, label="?", step=NONE.step))
     with pytest.raises(TypeError, match="ReferencePolicy subclass with kind = 'pid'"):
         register(ControllerSpec(name="pid", id=99, label="?", step=NONE.step, policy=RBCFC))
+    for bad in (True, -1, 2**31, "4", 4.0):  # the id goes into an int64 field of every record: an int, not a bool
+        with pytest.raises(ValueError, match=r"pid: a controller's id must be an int in \[0, 2\*\*31\)"):
+            register(ControllerSpec(name="pid", id=bad, label="?", step=NONE.step))
     assert "pid" not in REGISTRY and 99 not in {s.id for s in REGISTRY.values()}  # a refused spec is not kept
+    with pytest.raises(TypeError):  # read-only: register() is the way in, with its checks
+        REGISTRY["pid"] = NONE
 
 
 @pytest.mark.parametrize("spec", SPECS, ids=[s.name for s in SPECS])
