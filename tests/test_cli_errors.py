@@ -156,6 +156,11 @@ BAD_VALUES = [
     ("fjm-sweep", ["--controllers", "pid"],
      "--controllers must be a comma-separated list of ('rbcfc', 'cbc', 'afcfc', 'ladrc'), got 'pid'"),
     ("fjm-sweep", ["--controller-kwargs", "[1]"], "--controller-kwargs must be a JSON object"),
+    # options that would do nothing in that run
+    ("fjm-sweep", ["--ray-chunk", "10"], "--ray-chunk: episodes per Ray task, only with --ray-address"),
+    ("fjm-sweep", ["--ray-address", "auto", "--workers", "2"], "--workers: local threads; with --ray-address"),
+    ("fjm-sweep", ["--sample-seed", "3"], "--sample-seed: the seed of --sample's random points, only with --sample N"),
+    ("fjm-benchmark", ["--no-learned", "--manifest", "m.json"], "--manifest lists learned controllers, and --no-learned"),
     # fjm-reproduce
     ("fjm-reproduce", ["--duration", "-1"], "argument --duration: must be a number in (0, 1000]"),
     ("fjm-reproduce", ["--duration", "1e6"], "argument --duration: must be a number in (0, 1000]"),  # MAX_STEPS

@@ -473,10 +473,13 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"episode length in s, > {STEADY_START:g} (the steady stage starts there; default: 10); "
                              "every episode is recorded at every 0.1 ms step, within the memory bound")
     parser.add_argument("--no-learned", action="store_true", help="evaluate the classic controllers only")
-    parser.add_argument("--manifest", default=str(MANIFEST), help="policy manifest (default: the shipped one)")
+    parser.add_argument("--manifest", default=None, help="policy manifest (default: the shipped one)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--workers", type=integer(1), default=None, help="simulator threads (default: all cores)")
     args = parser.parse_args(argv)
+    if args.manifest is not None and args.no_learned:
+        parser.error("--manifest lists learned controllers, and --no-learned evaluates none: give one of them")
+    args.manifest = args.manifest or str(MANIFEST)
     n_steps = int(round(args.duration / CONTROL_DT))
     n_episodes = _episodes_per_suite()
     # one suite recorded at every step at a time; a learned one also holds its residual per step (twice)

@@ -485,7 +485,8 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"comma-separated, among {', '.join(controller_names())} (default: all)")
     parser.add_argument("--seeds", type=integer(1), default=1, help="seeds 0 … N−1 per point and controller (default 1)")
     parser.add_argument("--sample", type=integer(0), default=0, help="N random points instead of the grid")
-    parser.add_argument("--sample-seed", type=integer(0), default=0, help="seed of the random points (>= 0)")
+    parser.add_argument("--sample-seed", type=integer(0), default=None,
+                        help="seed of the random points of --sample (>= 0; default 0)")
     parser.add_argument("--duration", type=number(0, MAX_DURATION, low_open=True), default=10.0,
                         help=f"seconds per episode, at most {MAX_DURATION:g} (default 10)")
     parser.add_argument("--scenario", default="paper", choices=BASE_SCENARIOS, help="the FJM-v0 scenario swept around")
@@ -501,7 +502,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="output directory, created if missing (default runs/sweep)")
     parser.add_argument("--workers", type=integer(1), default=None, help="local threads (default: all cores)")
     parser.add_argument("--ray-address", default=None, help="address of an existing Ray cluster ('auto', 'ray://…')")
-    parser.add_argument("--ray-chunk", type=integer(1), default=50, help="episodes per Ray task (default 50)")
+    parser.add_argument("--ray-chunk", type=integer(1), default=None,
+                        help="episodes per Ray task, with --ray-address (default 50)")
     parser.add_argument("--max-episodes", type=integer(1), default=MAX_EPISODES,
                         help=f"refuse a sweep of more episodes than this (default {MAX_EPISODES})")
     parser.add_argument("--yes", action="store_true",
@@ -516,6 +518,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = _parser()
     args = parser.parse_args(argv)
+    # an option that would do nothing in this run is refused, not ignored
+    for given, needs, why in ((args.ray_chunk is not None, args.ray_address, "--ray-chunk: episodes per Ray task, "
+                               "only with --ray-address"),
+                              (args.workers is not None, not args.ray_address, "--workers: local threads; with "
+                               "--ray-address the cluster runs the episodes"),
+                              (args.sample_seed is not None, args.sample, "--sample-seed: the seed of --sample's "
+                               "random points, only with --sample N")):
+        if given and not needs:
+            parser.error(why)
     try:
         values = {n: parse_values(getattr(args, n), PARAMETERS[n][0])
                   for n in PARAMETERS if getattr(args, n) is not None}
@@ -536,7 +547,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                      f"this sweep of {n_points} points × {len(controllers)} controllers × {args.seeds} seeds = "
                      f"{n_episodes} episodes of {n_steps} steps (--duration {args.duration:g})",
                      "give fewer points, controllers or --seeds, or a shorter --duration")
-        points = sweep_points(values, args.sample, args.sample_seed)
+        points = sweep_points(values, args.sample, 0 if args.sample_seed is None else args.sample_seed)
         swept = [n for n in PARAMETERS if n in values]
         episodes = build_episodes(points, controllers, range(args.seeds), args.scenario, swept, args.measure,
                                   _parse_controller_kwargs(args.controller_kwargs))
@@ -555,7 +566,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(f"fjm-sweep: {len(points)} points × {len(controllers)} controllers × {args.seeds} seeds = "
           f"{len(episodes)} episodes of {n_steps} steps ({n_steps * dt:g} s)")
-    rows, wall = run_sweep(episodes, n_steps, args.workers, args.ray_address, args.ray_chunk)
+    rows, wall = run_sweep(episodes, n_steps, args.workers, args.ray_address, args.ray_chunk or 50)
     write_csv(rows, out / "sweep.csv")
     plotted = [n for n in PARAMETERS if n in values and len({r[n] for r in rows}) > 1] or ["load_mass_ratio"]
     for parameter in plotted:
