@@ -416,7 +416,8 @@ class FJMEnv(gym.Env):
         # What is measured (fjm_gym.sensors): all four states, or the two encoder angles.
         self._h["sensor"] = new_sensor(cfg.measure, cfg.link_encoder_counts, cfg.motor_encoder_counts, cfg.noise_std)
         # The actuator (fjm_gym.actuator: torque slew limit, lag) at rest; each reset starts from it.
-        self._h["act"] = new_actuator(cfg.torque_rate_limit, cfg.torque_lag, cfg.dt)
+        self._actuator_at_rest = new_actuator(cfg.torque_rate_limit, cfg.torque_lag, cfg.dt)
+        self._h["act"] = self._actuator_at_rest
         self._noise_std = np.array(cfg.noise_std, dtype=np.float64)
         self._noisy = bool(np.any(self._noise_std > 0))
         self._h["noise_i"] = _NOISE_BLOCK
