@@ -5,6 +5,7 @@ with the cache the cold run wrote (warm), each figure from fresh processes.
     python benchmarks/bench_compile.py --commands  # + fjm-benchmark (the README's main job)
     python benchmarks/bench_compile.py --suite     # + the README's test line, cold and warm
     python benchmarks/bench_compile.py --variants  # + how the kernels are inlined: compile against speed
+    python benchmarks/bench_compile.py --repeats 3 # the median of 3 cold runs of each first use
 
 Each case runs on a copy of the package sources (``fjm_gym``, ``agents`` as ``fjm_agents``) in a
 temporary directory, with a kernel cache of its own (``FJM_GYM_CACHE_DIR``), so the checkout's
@@ -23,6 +24,7 @@ import json
 import os
 import platform
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -155,8 +157,11 @@ def _machine() -> dict:
             "numba": numba.__version__, "system": platform.system()}
 
 
-def _row(label: str, cold: float, warm: float | None, goal: str) -> dict:
-    return {"what": label, "cold_s": round(cold, 2), "warm_s": None if warm is None else round(warm, 2), "goal": goal}
+def _row(label: str, cold: float, warm: float | None, goal: str, runs: list[float] | None = None) -> dict:
+    row = {"what": label, "cold_s": round(cold, 2), "warm_s": None if warm is None else round(warm, 2), "goal": goal}
+    if runs is not None and len(runs) > 1:
+        row["cold_runs_s"] = [round(s, 2) for s in runs]
+    return row
 
 
 def main() -> None:
@@ -164,26 +169,35 @@ def main() -> None:
     parser.add_argument("--commands", action="store_true", help="also fjm-benchmark (minutes cold)")
     parser.add_argument("--suite", action="store_true", help="also the README's test line, cold and warm")
     parser.add_argument("--variants", action="store_true", help="also the inlining variants (minutes)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="cold runs (each with an empty cache) of each first use and of fjm-reproduce; "
+                             "their median is the figure (default 1)")
     parser.add_argument("--no-write", action="store_true", help="print only; write nothing")
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
     load_before = os.getloadavg()
     rows = []
     estimates: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         src = _copy_sources(Path(tmp) / "src")
         for name, body in PROBES.items():
-            cache = Path(tmp) / f"cache-{name}"
-            cold = _probe(src, cache, body)
-            warm = _probe(src, cache, body)
-            for kernel, seconds, within in cold["compiles"]:
-                if seconds > estimates.get(kernel, {}).get("seconds", 0.0):
-                    estimates[kernel] = {"seconds": round(seconds, 2), "kernels": within}
-            rows.append(_row(LABELS[name], cold["phases"]["first step"], warm["phases"]["first step"],
-                             {"FJM-v0": "≤ 3 s", "FJMResidual-v0": "≤ 15 s"}.get(name, "≤ 10 s")))
+            colds, warms = [], []
+            for i in range(args.repeats):  # the machine's speed drifts: the median of cold runs, each cache empty
+                cache = Path(tmp) / f"cache-{name}-{i}"
+                colds.append(_probe(src, cache, body))
+                warms.append(_probe(src, cache, body)["phases"])
+                for kernel, seconds, within in colds[-1]["compiles"]:
+                    if seconds > estimates.get(kernel, {}).get("seconds", 0.0):
+                        estimates[kernel] = {"seconds": round(seconds, 2), "kernels": within}
+            firsts = [c["phases"]["first step"] for c in colds]
+            rows.append(_row(LABELS[name], statistics.median(firsts), statistics.median(w["first step"] for w in warms),
+                             {"FJM-v0": "≤ 3 s", "FJMResidual-v0": "≤ 15 s"}.get(name, "≤ 10 s"), firsts))
             if name == "FJM-v0":
-                rows.insert(0, _row("`import fjm_gym, fjm_agents`", cold["phases"]["import"],
-                                    warm["phases"]["import"], ""))
-            print(f"{rows[-1]['what']}: cold {rows[-1]['cold_s']:.2f} s, warm {rows[-1]['warm_s']:.2f} s", flush=True)
+                rows.insert(0, _row("`import fjm_gym, fjm_agents`", statistics.median(c["phases"]["import"] for c in colds),
+                                    statistics.median(w["import"] for w in warms), ""))
+            print(f"{rows[-1]['what']}: cold {rows[-1]['cold_s']:.2f} s, warm {rows[-1]['warm_s']:.2f} s "
+                  f"(cold runs: {', '.join(f'{s:.2f}' for s in firsts)})", flush=True)
 
         # An edit of a controller's source: FJM-v0's kernels and the RBCFC's runner stay cached.
         cache = Path(tmp) / "cache-simulate"
@@ -197,11 +211,15 @@ def main() -> None:
             print(f"{rows[-1]['what']}: {rows[-1]['cold_s']:.2f} s", flush=True)
 
         out = Path(tmp) / "out"
-        cache = Path(tmp) / "cache-reproduce"
-        cold = _command(src, cache, ["-m", "fjm_agents.commands.reproduce", "--out", str(out)])
-        warm = _command(src, cache, ["-m", "fjm_agents.commands.reproduce", "--out", str(out)])
-        rows.append(_row("`fjm-reproduce --out …`", cold, warm, "≤ 30 s cold"))
-        print(f"fjm-reproduce: cold {cold:.1f} s, warm {warm:.1f} s", flush=True)
+        colds, warms = [], []
+        for i in range(args.repeats):
+            cache = Path(tmp) / f"cache-reproduce-{i}"
+            colds.append(_command(src, cache, ["-m", "fjm_agents.commands.reproduce", "--out", str(out)]))
+            warms.append(_command(src, cache, ["-m", "fjm_agents.commands.reproduce", "--out", str(out)]))
+        rows.append(_row("`fjm-reproduce --out …`", statistics.median(colds), statistics.median(warms), "≤ 30 s cold",
+                         colds))
+        print(f"fjm-reproduce: cold {rows[-1]['cold_s']:.1f} s, warm {rows[-1]['warm_s']:.1f} s "
+              f"(cold runs: {', '.join(f'{s:.1f}' for s in colds)})", flush=True)
         if args.commands:
             cache = Path(tmp) / "cache-benchmark"
             bench = ["-m", "fjm_agents.commands.benchmark", "--out", str(Path(tmp) / "bench")]
@@ -241,7 +259,8 @@ def main() -> None:
                 print(variants[-1], flush=True)
     load_after = os.getloadavg()
     result = {"command": "python benchmarks/bench_compile.py" + (" --commands" if args.commands else "")
-              + (" --suite" if args.suite else "") + (" --variants" if args.variants else ""),
+              + (" --suite" if args.suite else "") + (" --variants" if args.variants else "")
+              + (f" --repeats {args.repeats}" if args.repeats > 1 else ""),
               "date": datetime.date.today().isoformat(), "machine": _machine(),
               "load_1min": [round(load_before[0], 2), round(load_after[0], 2)], "rows": rows, "variants": variants}
     if args.no_write:
@@ -253,11 +272,15 @@ def main() -> None:
     lines = [f"Measured with `{result['command']}` on {result['date']}: {m['cpu']} (LLVM host `{m['llvm_host']}`), "
              f"{m['cores']} cores, Python {m['python']}, numba {m['numba']}; load average "
              f"{result['load_1min'][0]} before, {result['load_1min'][1]} after. Cold: an empty kernel cache; warm: "
-             f"the cache the cold run wrote; each in a fresh process.", "",
+             f"the cache the cold run wrote; each in a fresh process"
+             + (f"; cold and warm the median of {args.repeats} runs, each cold one with an empty cache "
+                f"(their range in brackets)" if args.repeats > 1 else "") + ".", "",
              "| what | cold (s) | warm (s) | goal |", "|---|---|---|---|"]
     for row in rows:
         warm = "" if row["warm_s"] is None else f"{row['warm_s']:.2f}"
-        lines.append(f"| {row['what']} | {row['cold_s']:.2f} | {warm} | {row['goal']} |")
+        runs = row.get("cold_runs_s")
+        spread = f" ({min(runs):.2f}–{max(runs):.2f})" if runs else ""
+        lines.append(f"| {row['what']} | {row['cold_s']:.2f}{spread} | {warm} | {row['goal']} |")
     if variants:
         lines += ["", "How the step's kernels reach their callers (`--variants`; cold: the first run in an empty "
                   "cache; warm: the fastest of 7 `simulate` calls of 10⁵ steps and of 5 × 2000 FJMResidual-v0 agent "
