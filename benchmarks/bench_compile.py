@@ -200,8 +200,8 @@ def main() -> None:
                   f"(cold runs: {', '.join(f'{s:.2f}' for s in firsts)})", flush=True)
 
         # An edit of a controller's source: FJM-v0's kernels and the RBCFC's runner stay cached.
-        cache = Path(tmp) / "cache-simulate"
-        _probe(src, Path(tmp) / "cache-simulate", PROBES["FJM-v0"])  # FJM-v0's kernels into that cache too
+        cache = Path(tmp) / "cache-simulate-0"  # what the first simulate run compiled
+        _probe(src, cache, PROBES["FJM-v0"])  # FJM-v0's kernels into that cache too
         afcfc = src / "fjm_agents" / "controllers" / "afcfc.py"
         afcfc.write_text(afcfc.read_text() + "\n# an edit\n")
         for name in ("FJM-v0", "simulate"):
