@@ -108,3 +108,32 @@ def test_plant_divergence_is_named_as_such():
         tr = simulate(RBCFC(env), env, seed=0, n_steps=5_000)
     assert tr.diverged and tr.info["diverged_in"] == "plant"
     assert simulate(RBCFC(env), gym.make("FJM-v0"), seed=0, n_steps=100).info["diverged_in"] is None
+
+
+def test_the_shipped_radii_are_what_the_check_computes():
+    # sampling_radii.json is what `python -m fjm_agents.controllers.sampling` writes from today's
+    # code: every registered controller, default gains and each preset, each radius recomputed
+    import json
+
+    from fjm_agents.controllers import sampling
+
+    shipped = json.loads(sampling.RADII_FILE.read_text())["radii"]
+    assert sampling.shipped_radius_entries() == shipped, \
+        "stale: regenerate with `python -m fjm_agents.controllers.sampling`"
+    assert {e["controller"] for e in shipped.values()} >= {"rbcfc", "cbc", "afcfc", "ladrc"}
+
+
+def test_a_shipped_radius_is_read_and_any_other_computed(monkeypatch):
+    from fjm_agents.controllers import sampling
+
+    def no_radius(*args):
+        raise AssertionError("computed")
+
+    monkeypatch.setattr(sampling, "_radius", no_radius)
+    sampling._cached_radius.cache_clear()
+    env = gym.make("FJM-v0")
+    RBCFC(env)  # the default gains on FJM-v0's defaults: from the table, no compiled predict needed
+    RBCFC(env, preset="tuned-2Nm")
+    with pytest.raises(AssertionError, match="computed"):
+        RBCFC(env, k1=7.5)  # other gains: computed
+    sampling._cached_radius.cache_clear()

@@ -37,8 +37,11 @@ margin is not and does not; the load-mass sweep of the compiled core's page show
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 import math
 import warnings
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -139,13 +142,68 @@ def sampled_spectral_radius(policy: Any, dt: float | None = None) -> float:
     return _cached_radius(type(policy), policy.constants.tobytes(), policy.u_max, policy.nominal, policy.dt)
 
 
+#: The radii of the package's controllers with their default gains and each shipped preset on
+#: FJM-v0's defaults, computed ahead (``python -m fjm_agents.controllers.sampling`` writes them;
+#: ``tests/test_sampling.py`` recomputes each): a first construction then needs no compiled
+#: ``predict``, which would add seconds to a first ``simulate`` (``python benchmarks/bench_compile.py``).
+RADII_FILE = Path(__file__).with_name("sampling_radii.json")
+
+
+def _radius_key(kind: str, constants: bytes, u_max: float, nominal: Any, dt: float) -> str:
+    """What a radius depends on: the controller, its constants record (gains and their derived
+    coefficients, bit for bit), its torque scale, its nominal model and its period."""
+    h = hashlib.sha256()
+    for part in (kind.encode(), constants, np.float64(u_max).tobytes(), nominal.as_array().tobytes(),
+                 np.float64(dt).tobytes()):
+        h.update(len(part).to_bytes(8, "little") + part)
+    return h.hexdigest()[:32]
+
+
+@functools.lru_cache(maxsize=1)
+def _shipped_radii() -> dict[str, float]:
+    try:
+        return {key: entry["radius"] for key, entry in json.loads(RADII_FILE.read_text())["radii"].items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
 @functools.lru_cache(maxsize=1024)
 def _cached_radius(cls: type, constants: bytes, u_max: float, nominal: Any, dt: float) -> float:
     # Every construction checks its controller: a vector env or a sweep builds the same one often.
     from fjm_agents.controllers.registry import spec_of
 
+    shipped = _shipped_radii().get(_radius_key(cls.kind, constants, u_max, nominal, dt))
+    if shipped is not None:
+        return shipped
     dtype = spec_of(cls.kind).records.constants
     return _radius(cls, np.frombuffer(constants, dtype=dtype).copy(), u_max, nominal, dt)
+
+
+def shipped_radius_entries() -> dict[str, dict[str, Any]]:
+    """The entries of :data:`RADII_FILE`, computed: every registered controller with its default
+    gains and with each of its presets, built for ``gym.make("fjm_gym:FJM-v0")``."""
+    import gymnasium as gym
+
+    from fjm_agents.controllers.presets import available_presets
+    from fjm_agents.controllers.registry import POLICIES
+
+    env = gym.make("fjm_gym:FJM-v0")
+    entries = {}
+    for name, cls in POLICIES.items():
+        for preset in (None, *available_presets(name)):
+            policy = cls(env, preset=preset, sampling_check="ignore")
+            key = _radius_key(name, policy.constants.tobytes(), policy.u_max, policy.nominal, policy.dt)
+            entries[key] = {"controller": name, "preset": preset,
+                            "radius": _radius(cls, policy.constants, policy.u_max, policy.nominal, policy.dt)}
+    return entries
+
+
+def main() -> None:
+    """Write :data:`RADII_FILE` (``python -m fjm_agents.controllers.sampling``)."""
+    entries = shipped_radius_entries()
+    RADII_FILE.write_text(json.dumps({"command": "python -m fjm_agents.controllers.sampling", "radii": entries},
+                                     indent=1) + "\n")
+    print(f"wrote {len(entries)} radii to {RADII_FILE}")
 
 
 @functools.lru_cache(maxsize=256)
@@ -293,3 +351,7 @@ def check_true_plant(policy: Any, params: Any, dt: float | None = None, stacklev
             f"the episode is expected to diverge, because of that model mismatch (not of the integrator). "
             f"env_check='ignore' skips this check.", ModelMismatchWarning, stacklevel=stacklevel + 1)
     return radius
+
+
+if __name__ == "__main__":
+    main()
