@@ -246,6 +246,7 @@ def test_the_wheel_installs_two_packages_typed_with_their_data(wheel):
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {"fjm_gym", "fjm_agents"}  # no top-level agents, no train.py
     assert {"fjm_gym/py.typed", "fjm_agents/py.typed", "fjm_agents/commands/train.py", "fjm_agents/residual/residual_init.py",
+            "fjm_agents/controllers/sampling_radii.json",
             "fjm_gym/_extras.py", "fjm_gym/wrappers.py"} <= set(names)
     assert any(n.startswith("fjm_agents/policies/") and n.endswith(".zip") for n in names)
     assert any(n.startswith("fjm_agents/presets/") and n.endswith(".json") for n in names)
