@@ -205,6 +205,11 @@ def test_the_true_plant_radius_is_the_sampling_checks_for_the_nominal_plant():
     for policy in (RBCFC(), CBC(), AFCFC(), RBCFC(observer="kalman", measurement_variance=1e-10),
                    RBCFC(saturation="aware", u_max=5.0), RBCFC(dt=2e-4, sampling_check="ignore")):
         assert true_plant_radius(policy, policy.nominal) == pytest.approx(sampled_spectral_radius(policy), abs=1e-12)
+    # another period: the controller built for it (its discretised gains), not the policy's own
+    policy = RBCFC()
+    assert true_plant_radius(policy, policy.nominal, dt=1.2e-4) == pytest.approx(
+        sampled_spectral_radius(policy, dt=1.2e-4), abs=1e-12)
+    assert true_plant_radius(policy, policy.nominal, dt=1.2e-4) != pytest.approx(true_plant_radius(policy, policy.nominal))
 
 
 def test_the_fast_zero_order_hold_is_scipys():

@@ -325,9 +325,12 @@ def true_plant_radius(policy: Any, params: Any, dt: float | None = None) -> floa
 
     :param policy: an :class:`fjm_agents.controllers.policy.ReferencePolicy`.
     :param params: the plant.
-    :param dt: control period (s); None: the policy's.
+    :param dt: control period (s); None: the policy's (another: the same controller built for it,
+        as :func:`sampled_spectral_radius` does).
     """
-    dt = policy.dt if dt is None else dt
+    if dt is not None and dt != policy.dt:
+        policy = _rebuild(policy, dt)
+    dt = policy.dt
     jac, keep = _step_jacobian(type(policy), policy.constants.tobytes(), float(policy.u_max))
     ad, bd = _plant_zoh_series(params, dt)
     n = jac.shape[1]

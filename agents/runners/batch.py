@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from fjm_agents.controllers import POLICIES, make_policy
-from fjm_agents.runners.closed_loop import METRICS, new_work, run_closed_loop, run_settings
+from fjm_agents.runners.closed_loop import METRICS, closed_loop_kernel, new_work, run_closed_loop, run_settings
 from fjm_agents.common.memory import check_memory
 from fjm_agents.runners.metrics import PAPER_DEFINITIONS, MetricDefinitions
 from fjm_agents.controllers.records import METRICS_DTYPE, Recording, new_signals
@@ -457,6 +457,8 @@ def run_batch(episodes: Iterable[Episode], n_steps: int = 100_000, *, record_eve
         check_memory(needed, f"run_batch of {len(episodes)} episode(s) with n_steps={n_steps}, record_every={record_every}",
                      "give fewer n_steps, a larger record_every (0: metrics only) or fewer episodes per call")
     _check_controllers(episodes)
+    for kind in dict.fromkeys(ep.controller for ep in episodes):
+        closed_loop_kernel(kind)  # one runner per controller before the threads: functools.cache is no lock
     bar = None
     if progress is True:
         from tqdm.auto import tqdm
